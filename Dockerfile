@@ -14,7 +14,6 @@ WORKDIR /app
 # manylinux wheels for CPython 3.11, so no compiler is needed.
 COPY pyproject.toml README.md ./
 COPY fleet ./fleet
-COPY agents ./agents
 RUN pip install .
 COPY configs ./configs
 

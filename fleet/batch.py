@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fleet import control, formation, report
+from fleet import control, formation
+from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
 from fleet.model import follower_from_relative, unicycle_step
 from fleet.scenario import (
     RelativeCfg,
@@ -203,8 +204,8 @@ def run(
     sc: Scenario,
     ic: InitialConditions,
     duration: float | None = None,
-    tail_frac: float = report.TAIL_FRAC,
-    conv_tol: float = report.CONV_TOL_M,
+    tail_frac: float = TAIL_FRAC,
+    conv_tol: float = CONV_TOL_M,
     chunk: int = CHUNK,
 ) -> BatchResult:
     """Simulate every sample of ``ic``; records (for the metrics) every ``sc.record_every`` steps.

@@ -94,20 +94,9 @@ def _read(path: str):
     return rec
 
 
-def print_table(headers: list[str], rows: list[list[str]], title: str = "") -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=title or None)
-    for h in headers:
-        table.add_column(h, justify="left" if h in ("follower", "leader", "law") else "right")
-    for r in rows:
-        table.add_row(*r)
-    Console(width=max(120, sum(len(h) + 3 for h in headers))).print(table)
-
-
 def cmd_report(args: argparse.Namespace) -> int:
     from fleet import report
+    from fleet.table import print_table
 
     rec = _read(args.recording)
     if rec.truncated:
@@ -180,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["agent"] and len(argv) > 1 and argv[1] in ("mavlink-rover-emulator", "mavlink_rover_emulator"):
-        from fleet.up import run_emulator
+        from fleet.rover_emulator import run_emulator
 
         return run_emulator(argv[2:])  # its own flags (no scenario), parsed by the emulator
     args = build_parser().parse_args(argv)

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from fleet import report
+from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
 from fleet.scenario import LAW_NAMES, Scenario, ScenarioError, SweepCfg, build_offset, load, with_law
 
 # Increments of w below this [rad/s] are rounding noise on a settled command, not chattering.
@@ -34,9 +35,9 @@ CHATTER_DW_EPS = 1e-9
 
 DEFINITIONS = {
     "dist": "slot error |(e_x, e_y)| [m], e = (l_x^d - l_x, l_y^d - l_y), l from eq. (1) on the recorded poses",
-    "tail_err": f"mean dist over the last {report.TAIL_FRAC:.0%} of the run [m]; tail_max its maximum",
+    "tail_err": f"mean dist over the last {TAIL_FRAC:.0%} of the run [m]; tail_max its maximum",
     "rms_err": "RMS of dist over the whole run [m]; final_err: dist at the last record",
-    "conv_time": f"first time after which dist stays under {report.CONV_TOL_M} m [s]; null = never",
+    "conv_time": f"first time after which dist stays under {CONV_TOL_M} m [s]; null = never",
     "peak_v, peak_w": "max |v|, |w| applied (after limits), from the follower's pose channel [m/s, rad/s]",
     "chatter": f"sign reversals of w's increments (those larger than {CHATTER_DW_EPS:g} rad/s) per second in the tail window [1/s]; w_tv: total variation of w per second there",
     "min_gap": "closest approach to its leader [m]; min_dist: closest approach to any other robot [m]",
@@ -246,7 +247,7 @@ def plot_compare(recs: dict[str, Any], sc: Scenario, path: Path) -> None:
             for name in roots:
                 p = rec.poses[name]
                 a1.plot(p["x"], p["y"], "-", color="k", lw=1.5, label=f"{name} (root)")
-    a0.axhline(report.CONV_TOL_M, color="grey", lw=0.8, ls="--")
+    a0.axhline(CONV_TOL_M, color="grey", lw=0.8, ls="--")
     a0.set_xlabel("t [s]")
     a0.set_ylabel("slot error |e| [m] (from poses)")
     a0.grid(alpha=0.3, which="both")
@@ -273,7 +274,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out)
     result = run_compare(args.scenario, laws, out, args.duration, figures=not args.no_figures)
-    from fleet.cli import print_table
+    from fleet.table import print_table
 
     headers, rows = compare_rows(result)
     print_table(headers, rows, title=f"{result['scenario']}: {', '.join(laws)}")
@@ -358,7 +359,7 @@ def run_sweep(
         "seed": cfg.seed,
         "tol_m": cfg.tol,
         "converged_frac": float(ok.mean()),
-        "converged_definition": f"every follower's tail error (mean slot error over the last {report.TAIL_FRAC:.0%}) < tol",
+        "converged_definition": f"every follower's tail error (mean slot error over the last {TAIL_FRAC:.0%}) < tol",
         "worst": {
             "sample": worst,
             "tail_err": float(worst_per_sample[worst]),

@@ -27,10 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
 from fleet.record import Recording
-
-TAIL_FRAC = 0.2
-CONV_TOL_M = 0.05
 
 
 @dataclass

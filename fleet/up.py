@@ -233,7 +233,7 @@ class Display:
 
 def cmd_up(args: argparse.Namespace) -> int:
     from fleet import scenario
-    from fleet.cli import print_table
+    from fleet.table import print_table
 
     sc = scenario.load(args.scenario)
     if args.duration is not None and not args.duration > 0:
@@ -259,7 +259,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     keys = transport.Keys(sc.fleet.namespace)
     conf = transport.make_config(args.mode, args.connect, listen, args.multicast, args.connect_timeout)
 
-    from agents.common import controller_kind, robot_kinds
+    from fleet.agents.common import controller_kind, robot_kinds
 
     plan: list[tuple[str, str]] = []
     if not args.no_recorder:
@@ -453,28 +453,16 @@ def _terminate(agents: list[Agent], timeout: float, ended_badly: list[str]) -> N
             ended_badly.append(f"agent {a.label} (pid {a.proc.pid}) {_exit_text(rc)} when stopped")
 
 
-EMULATOR = "mavlink-rover-emulator"  # takes its own flags, not a scenario: fleet.cli hands it argv
-
-
-def run_emulator(argv: list[str]) -> int:
-    """`fleet agent mavlink-rover-emulator ...`: a TCP MAVLink peer that behaves like ArduPilot Rover."""
-    import logging
-
-    from agents import mavlink_rover_emulator as emu
-
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    return emu.main(emu._parse(argv, prog=f"fleet agent {EMULATOR}"))
-
-
 def cmd_agent(args: argparse.Namespace) -> int:
-    from agents.common import run
+    from fleet.agents.common import run
 
     return run(args.kind, args)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from agents.common import KINDS
-    from agents.common import add_args as add_agent_args
+    from fleet.agents.common import KINDS
+    from fleet.agents.common import add_args as add_agent_args
+    from fleet.rover_emulator import EMULATOR
 
     p = sub.add_parser("up", help="run a scenario as a fleet of processes over Zenoh; record DIR/run.mcap")
     p.add_argument("scenario")

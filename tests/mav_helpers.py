@@ -13,9 +13,9 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 
-from agents.mavlink_rover_emulator import EmulatorServer
 from fleet import geo
 from fleet.mavemu import RoverModel, RoverParams
+from fleet.rover_emulator import EmulatorServer
 
 HOME = geo.Geodetic(47.397742, 8.545594, 488.0)
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from fleet import batch, cli, report, scenario, sim
+from fleet import batch, cli, scenario, sim
+from fleet.metric_defs import TAIL_FRAC
 
 ROOT = Path(__file__).resolve().parents[1]
 LAWS = "li_xiao,virtual_tracking,desai_lpsi"
@@ -163,7 +164,7 @@ def test_sweep_writes_summary_and_its_worst_case_replays_in_fleet_sim(tmp_path, 
     mem = Mem()
     sim.Simulator(worst).run(sink=mem)
     t, d = np.array(mem.t), np.array(mem.d)
-    tail = t >= t[-1] - report.TAIL_FRAC * (t[-1] - t[0])
+    tail = t >= t[-1] - TAIL_FRAC * (t[-1] - t[0])
     assert float(d[tail].mean()) == pytest.approx(s["worst"]["tail_err"], abs=1e-9)
 
 

@@ -312,7 +312,7 @@ def test_command_line_emulator_runs_as_a_process_and_exits_cleanly_on_sigint(tmp
         [
             sys.executable,
             "-m",
-            "agents.mavlink_rover_emulator",
+            "fleet.rover_emulator",
             "--port",
             str(port),
             "--home",

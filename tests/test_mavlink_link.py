@@ -452,7 +452,7 @@ def test_link_drives_the_emulator_process(tmp_path):
         [
             sys.executable,
             "-m",
-            "agents.mavlink_rover_emulator",
+            "fleet.rover_emulator",
             "--port",
             str(port),
             "--home",

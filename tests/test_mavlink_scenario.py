@@ -9,8 +9,8 @@ import pytest
 import yaml
 from fleetcheck import FLEET, REPO
 
-from agents.mavlink_bridge import clip_command
 from fleet import scenario
+from fleet.agents.mavlink_bridge import clip_command
 
 SITL3 = REPO / "configs" / "sitl_rovers3.yaml"
 BASE = yaml.safe_load(SITL3.read_text())

@@ -9,8 +9,8 @@ from __future__ import annotations
 import math
 import sys
 
-from agents.common import AgentConfig, Runtime, cli
 from fleet import messages, transport
+from fleet.agents.common import AgentConfig, Runtime, cli
 from fleet.clock import ns
 from fleet.follower import OK, STOPPED, LeaderCore
 from fleet.scenario import build_motion

@@ -7,7 +7,7 @@ signing on, unsigned or wrongly signed packets are dropped and counted, and the
 peer gets no answer (ArduPilot's behaviour).  The loop owns time: every tick it
 steps the model by the measured wall-clock dt and sends what is due.
 
-    python -m agents.mavlink_rover_emulator --port 5760 --home 47.397742,8.545594,488 --ekf-delay 3
+    python -m fleet.rover_emulator --port 5760 --home 47.397742,8.545594,488 --ekf-delay 3
 
 ``--record FILE`` writes one JSON line per received message (what it was, what the
 emulator did with it), so a test or a person can check what a bridge sent.
@@ -323,6 +323,15 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
     except ValueError as e:
         ap.error(f"--home {a.home!r}: {e}")
     raise AssertionError("unreachable: ap.error exits")
+
+
+EMULATOR = "mavlink-rover-emulator"  # `fleet agent mavlink-rover-emulator`: its own flags, not a scenario's
+
+
+def run_emulator(argv: list[str]) -> int:
+    """`fleet agent mavlink-rover-emulator ...`: a TCP MAVLink peer that behaves like ArduPilot Rover."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    return main(_parse(argv, prog=f"fleet agent {EMULATOR}"))
 
 
 if __name__ == "__main__":

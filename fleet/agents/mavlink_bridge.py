@@ -32,8 +32,8 @@ from typing import Any
 
 import orjson
 
-from agents.common import AgentConfig, Runtime, cli
 from fleet import geo, messages, transport
+from fleet.agents.common import AgentConfig, Runtime, cli
 from fleet.clock import ns
 from fleet.mavlink_link import CommandRefused, LinkError, LinkEvent, NoHeartbeat, RoverLink, VelocityStreamer
 from fleet.mavproto import GUIDED, HOLD, load_signing_key, mode_name

@@ -147,7 +147,7 @@ class Runtime:
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    """`fleet agent KIND ...` and `python -m agents.<kind> ...` take the same flags."""
+    """`fleet agent KIND ...` and `python -m fleet.agents.<kind> ...` take the same flags."""
     p.add_argument("--scenario", required=True, help="scenario YAML")
     p.add_argument("--name", default=None, help="robot name (not for the recorder)")
     p.add_argument("--out", default=None, help="recorder: output folder (writes run.mcap)")
@@ -226,7 +226,7 @@ def run(kind: str, a: argparse.Namespace) -> int:
 
     try:
         cfg = config_from_args(kind, a)
-        mod = importlib.import_module(f"agents.{kind}")
+        mod = importlib.import_module(f"fleet.agents.{kind}")
         return int(mod.main(cfg) or 0)
     except (ScenarioError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -237,6 +237,6 @@ def run(kind: str, a: argparse.Namespace) -> int:
 
 
 def cli(kind: str, argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog=f"python -m agents.{kind}", description=f"one {kind} agent process")
+    p = argparse.ArgumentParser(prog=f"python -m fleet.agents.{kind}", description=f"one {kind} agent process")
     add_args(p)
     return run(kind, p.parse_args(argv))

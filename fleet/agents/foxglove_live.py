@@ -23,8 +23,8 @@ import time
 import foxglove
 import orjson
 
-from agents.common import AgentConfig, Runtime, cli
 from fleet import messages, transport
+from fleet.agents.common import AgentConfig, Runtime, cli
 from fleet.foxglove import SceneState, schemas
 
 SCENE_S = 0.1

@@ -16,8 +16,8 @@ import sys
 
 import orjson
 
-from agents.common import AgentConfig, Runtime, cli
 from fleet import messages, transport
+from fleet.agents.common import AgentConfig, Runtime, cli
 from fleet.clock import ns
 from fleet.robot import SimRobotCore
 from fleet.scenario import initial_poses

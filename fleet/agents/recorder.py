@@ -19,8 +19,8 @@ from pathlib import Path
 
 import orjson
 
-from agents.common import AgentConfig, Runtime, cli
 from fleet import record, transport
+from fleet.agents.common import AgentConfig, Runtime, cli
 from fleet.foxglove import SceneState
 
 FLUSH_S = 0.25

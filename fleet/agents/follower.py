@@ -21,8 +21,8 @@ import sys
 
 import orjson
 
-from agents.common import AgentConfig, Runtime, cli, robot_kinds
 from fleet import messages, transport
+from fleet.agents.common import AgentConfig, Runtime, cli, robot_kinds
 from fleet.clock import ns
 from fleet.follower import OK, STOPPED, FollowerCore, Tick
 from fleet.scenario import build_law, build_limits, build_offset
