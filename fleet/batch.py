@@ -9,9 +9,11 @@ time, peaks, closest approach to the leader).
 
 Step semantics are those of ``fleet.sim`` exactly: at t_k, leaders first, a follower's
 law sees eq. (1) from the current poses and its leader's applied (v, w) at t_k, then the
-limits act, then every robot moves along the exact unicycle arc.  The laws are the
-same code as the scalar path (``fleet.control``'s cores, run on arrays), so a sample
-matches ``fleet sim`` on the same initial conditions to rounding (a test checks it).
+limits act, then every robot moves along the exact unicycle arc.  The step is the
+follower tick's own ``follower.control_step`` (eq. 1, the law's core, the limits, the
+non-finite guard) and ``model.unicycle_core``, run on arrays (``fleet.ops.NumpyOps``), so
+a sample matches ``fleet sim`` on the same initial conditions to rounding (a test checks
+it).  The failsafes of the tick do not apply: every pose is known exactly.
 
 Root robots drive the same motion in every sample, so they are simulated once, as
 floats, by ``fleet.model.unicycle_step`` itself; followers are arrays of shape (N,).
@@ -25,100 +27,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fleet import control, formation
+from fleet import formation
+from fleet.build import build_follower, build_motion, initial_poses
+from fleet.follower import control_step
 from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
-from fleet.model import follower_from_relative, unicycle_step
-from fleet.scenario import (
-    RelativeCfg,
-    Scenario,
-    SweepCfg,
-    build_law,
-    build_limits,
-    build_motion,
-    build_offset,
-    initial_poses,
-)
-
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
-
-
-class NumpyOps:
-    """The ops namespace of ``fleet.control``'s law cores, on arrays."""
-
-    sin = staticmethod(np.sin)
-    cos = staticmethod(np.cos)
-    atan2 = staticmethod(np.arctan2)
-    sqrt = staticmethod(np.sqrt)
-    fabs = staticmethod(np.abs)
-    maximum = staticmethod(np.maximum)
-    tanh = staticmethod(np.tanh)
-    sign = staticmethod(np.sign)
-    where = staticmethod(np.where)
-
-
-def wrap_array(a: np.ndarray) -> np.ndarray:
-    """``fleet.model.wrap_angle`` on an array, bit for bit.
-
-    fmod(s, 2 pi) for |s| < 4 pi is s -+ 2 pi exactly (Sterbenz), which is much cheaper
-    than numpy's fmod; larger values (rare) go through fmod itself.
-    """
-    s = a + _PI
-    if s.size and (s.min() <= -_TWO_PI or s.max() >= 2.0 * _TWO_PI):
-        w = np.where(s >= _TWO_PI, s - _TWO_PI, s)
-        w = np.where(s <= -_TWO_PI, s + _TWO_PI, w)
-        big = np.abs(s) >= 2.0 * _TWO_PI
-        if big.any():
-            w = np.where(big, np.fmod(s, _TWO_PI), w)
-    else:  # the usual case (a difference of two wrapped angles): s in (-2 pi, 4 pi)
-        w = s
-        np.subtract(w, _TWO_PI, out=w, where=w >= _TWO_PI)
-    np.add(w, _TWO_PI, out=w, where=w <= 0.0)
-    w -= _PI
-    return w
-
-
-def law_arrays(law: control.ControlLaw, lx, ly, e_theta, v_l, w_l, off):
-    """Any registered law over arrays: (v, w, ex, ey, flag)."""
-    if isinstance(law, control.LiXiao):
-        return control.li_xiao_arrays(law, NumpyOps, lx, ly, e_theta, v_l, w_l, off)
-    return law.arrays(NumpyOps, lx, ly, e_theta, v_l, w_l, off)  # type: ignore[attr-defined]
-
-
-def limits_arrays(lim: control.Limits, v, w, v_prev, w_prev, dt: float):
-    """``Limits.apply`` over arrays (same order: rate limits, then saturation)."""
-    if lim.a_max is not None:
-        dv = lim.a_max * dt
-        v = np.minimum(np.maximum(v, v_prev - dv), v_prev + dv)
-    if lim.alpha_max is not None:
-        dw = lim.alpha_max * dt
-        w = np.minimum(np.maximum(w, w_prev - dw), w_prev + dw)
-    if lim.v_max is not None:
-        lo = -lim.v_max if lim.v_min is None else lim.v_min
-        v = np.minimum(np.maximum(v, lo), lim.v_max)
-    elif lim.v_min is not None:
-        v = np.maximum(v, lim.v_min)
-    if lim.w_max is not None:
-        w = np.minimum(np.maximum(w, -lim.w_max), lim.w_max)
-    return v, w
-
-
-def unicycle_arrays(x, y, th, sin_th, cos_th, v, w, dt: float):
-    """``fleet.model.unicycle_step`` over arrays, given sin/cos of th (already computed)."""
-    dth = w * dt
-    small = np.abs(dth) < 1e-9
-    r = v / np.where(small, 1.0, w)
-    th1 = th + dth
-    x1 = x + r * (np.sin(th1) - sin_th)
-    y1 = y - r * (np.cos(th1) - cos_th)
-    if small.any():
-        i = np.nonzero(small)[0]
-        mid = th[i] + 0.5 * dth[i]
-        vdt = v[i] * dt
-        x1[i] = x[i] + vdt * np.cos(mid)
-        y1[i] = y[i] + vdt * np.sin(mid)
-    return x1, y1, wrap_array(th1)
-
+from fleet.model import follower_from_relative, relative_coordinates, unicycle_core, unicycle_step
+from fleet.ops import NumpyOps
+from fleet.scenario import RelativeCfg, Scenario, SweepCfg
 
 # --------------------------------------------------------------------------- initial conditions
 
@@ -190,7 +105,7 @@ class BatchResult:
 
 
 class _B:
-    __slots__ = ("c", "flag", "law", "lead", "limits", "motion", "name", "offset", "s", "th", "v", "w", "x", "y")
+    __slots__ = ("c", "core", "flag", "lead", "motion", "name", "s", "th", "v", "w", "x", "y")
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -262,14 +177,11 @@ def _run(
             b.c, b.s = math.cos(b.th), math.sin(b.th)
         else:
             lead = by[cfg.leader]
-            ctl = sc.control_of(name)
             b.motion = None
-            b.law, b.limits, b.offset, b.lead = build_law(ctl), build_limits(ctl), build_offset(cfg.offset), lead  # type: ignore[arg-type]
+            b.core, b.lead = build_follower(sc, name, 0.0, dt), lead
             if name in ic.rel:
                 lx, ly, eth = ic.rel[name]
             else:  # a follower without random start keeps the scenario's start relative to its leader
-                from fleet.model import relative_coordinates
-
                 xl0, yl0, tl0 = start[cfg.leader]
                 rel = relative_coordinates(xl0, yl0, tl0, *start[name])
                 lx, ly, eth = (np.full(n_s, val) for val in rel)
@@ -318,15 +230,15 @@ def _run(
             if b.motion is not None:
                 b.v, b.w = b.motion.at(t)
                 continue
-            lead = b.lead
-            dx = lead.x - b.x
-            dy = lead.y - b.y
-            lx = -dx * lead.c - dy * lead.s
-            ly = dx * lead.s - dy * lead.c
-            eth = wrap_array(b.th - lead.th)
-            off = b.offset.at(t)
-            v, w, ex, ey, flag = law_arrays(b.law, lx, ly, eth, lead.v, lead.w, off)
-            b.v, b.w = limits_arrays(b.limits, v, w, b.v, b.w, dt)
+            lead, core = b.lead, b.core
+            st = control_step(
+                NumpyOps, core.law, core.limits, core.offset.at(t),
+                (lead.x, lead.y, lead.s, lead.c, lead.th, lead.v, lead.w), (b.x, b.y, b.th),
+                b.v, b.w, dt,
+            )  # fmt: skip
+            b.v, b.w = st.v, st.w
+            lx, ly, eth = st.lx, st.ly, st.e_theta
+            ex, ey, flag = st.law.ex, st.law.ey, st.law.flag
             if recording:
                 a = acc[b.name]
                 d2 = ex * ex + ey * ey
@@ -351,7 +263,7 @@ def _run(
                     b.x, b.y, b.th = unicycle_step(b.x, b.y, b.th, b.v, b.w, dt)
                     b.c, b.s = math.cos(b.th), math.sin(b.th)
                 else:
-                    b.x, b.y, b.th = unicycle_arrays(b.x, b.y, b.th, b.s, b.c, b.v, b.w, dt)
+                    b.x, b.y, b.th = unicycle_core(NumpyOps, b.x, b.y, b.th, b.s, b.c, b.v, b.w, dt)
                     b.c, b.s = np.cos(b.th), np.sin(b.th)
     out: dict[str, FollowerBatch] = {}
     t_next = np.append(t_rec, np.nan)

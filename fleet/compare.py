@@ -27,8 +27,9 @@ from typing import Any
 import numpy as np
 
 from fleet import report
+from fleet.build import build_offset
 from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
-from fleet.scenario import LAW_NAMES, Scenario, ScenarioError, SweepCfg, build_offset, load, with_law
+from fleet.scenario import LAW_NAMES, Scenario, ScenarioError, SweepCfg, load, with_law
 
 # Increments of w below this [rad/s] are rounding noise on a settled command, not chattering.
 CHATTER_DW_EPS = 1e-9

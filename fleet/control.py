@@ -2,14 +2,16 @@
 
 A law maps the relative state of a pair to the follower's command:
 
-    law.command(lx, ly, e_theta, v_l, w_l, off) -> Command
+    law.core(m, lx, ly, e_theta, v_l, w_l, off) -> LawOut      (floats or arrays, ``fleet.ops``)
+    law.command(lx, ly, e_theta, v_l, w_l, off) -> Command     (floats, with V and the note)
 
 with ``lx, ly`` [m; leader body frame], ``e_theta`` [rad], the leader's speed
 ``v_l`` [m/s] and turn rate ``w_l`` [rad/s], and the desired offset ``off``
 (eqs. 3-5, with its rates).  Every law the project offers can be written from
-those numbers alone, so the simulator, the follower process and the batch
-engine all call the same code.  Actuator limits are applied afterwards by
-``Limits.apply``; they are not part of any law.
+those numbers alone, and each is written once (``core``), so the simulator, the
+follower process and the batch engine all run the same arithmetic.  Actuator limits
+are applied afterwards by ``Limits.apply``; they are not part of any law.
+``LAWS`` is the one registry of law names.
 
 Pure math: no I/O, no clock.
 """
@@ -17,10 +19,12 @@ Pure math: no I/O, no clock.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple, Protocol
+from typing import Any, ClassVar, NamedTuple, Protocol
 
 from fleet.offset import DesiredOffset
+from fleet.ops import ScalarOps
 
 
 class Command(NamedTuple):
@@ -46,12 +50,45 @@ class Command(NamedTuple):
     note: str = ""
 
 
+class LawOut(NamedTuple):
+    """A law core's output, floats or arrays alike: ``v`` [m/s], ``w`` [rad/s], the leader-frame errors
+    ``ex``, ``ey`` [m], ``beta`` [m/s] of (33) (0 for laws without one), ``f1``, ``f2`` [m/s] of (19),
+    (20), and ``flag`` (bool or bool array): the law's note applies (``LawBase.flag_note``)."""
+
+    v: Any
+    w: Any
+    ex: Any
+    ey: Any
+    beta: Any
+    f1: Any
+    f2: Any
+    flag: Any
+
+
 class ControlLaw(Protocol):
     """The one interface every formation law implements."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
+
+    def core(self, m: Any, lx: Any, ly: Any, e_theta: Any, v_l: Any, w_l: Any, off: DesiredOffset) -> LawOut: ...
 
     def command(self, lx: float, ly: float, e_theta: float, v_l: float, w_l: float, off: DesiredOffset) -> Command: ...
+
+
+class LawBase:
+    """``command`` from ``core``: the scalar call with eq. (26)'s V and the law's note."""
+
+    __slots__ = ()
+    flag_note: ClassVar[str] = ""
+
+    def core(self, m: Any, lx: Any, ly: Any, e_theta: Any, v_l: Any, w_l: Any, off: DesiredOffset) -> LawOut:
+        raise NotImplementedError
+
+    def command(self, lx: float, ly: float, e_theta: float, v_l: float, w_l: float, off: DesiredOffset) -> Command:
+        o = self.core(ScalarOps, lx, ly, e_theta, v_l, w_l, off)
+        note = self.flag_note if o.flag else ""
+        return Command(o.v, o.w, o.ex, o.ey, e_theta, o.beta, lyapunov(o.ex, o.ey, e_theta), o.f1, o.f2, note)
 
 
 # --------------------------------------------------------------------------- paper's pieces
@@ -78,7 +115,7 @@ class Gains:
 
 
 def f1_f2(off: DesiredOffset, v_l: float, w_l: float) -> tuple[float, float]:
-    """Eqs. (19), (20) with the text's slip corrected (l^d phi^d', not l^d' phi^d'; see PAPER_NOTES):
+    """Eqs. (19), (20) with the text's slip corrected (l^d phi^d', not l^d' phi^d'; docs/paper.md):
 
     f1 = l^d' cos phi^d - l^d phi^d' sin phi^d - w_L l^d sin phi^d + v_L
     f2 = l^d' sin phi^d + l^d phi^d' cos phi^d + w_L l^d cos phi^d
@@ -144,7 +181,7 @@ class BetaEq42:
 
     The paper's eps rule: eps = ``eps`` (1 in the paper) only when the denominator is
     exactly 0, else 0.  The denominator does pass near 0, so beta is unbounded:
-    this choice is only usable behind actuator saturation (PAPER_NOTES).
+    this choice is only usable behind actuator saturation (docs/paper.md).
     Returns (beta, eps_fired).
     """
 
@@ -158,32 +195,61 @@ class BetaEq42:
         return (ex * f1 + ey * f2 + ey * ey) / den, fired
 
 
+SignFn = Callable[[float], float]  # sign_exact or SmoothSign
+
+
 @dataclass(frozen=True, slots=True)
-class LiXiao:
+class LiXiao(LawBase):
     """The paper's law, eqs. (30), (33), (35), (36).
 
     w_F = w_L - k1 e_th + alpha,  alpha = -(k2 / E) e_y^2 sign(e_th)      (30), (35) -> (36)
     v_F = k3 (e_x cos e_th - e_y sin e_th) + beta                         (33)
     with e_x = l_x^d - l_x, e_y = l_y^d - l_y, E = 1 + e_x^2 + e_y^2 (28).
+    ``flag``: (42)'s eps rule fired.
     """
 
     gains: Gains = field(default_factory=Gains)
     beta: BetaConstant | BetaEq42 | BetaFeedforward = field(default_factory=lambda: BetaConstant(0.0))
-    sign: object = sign_exact  # a callable float -> float: sign_exact or SmoothSign
+    sign: SignFn = sign_exact
     name: str = "li_xiao"
+    flag_note: ClassVar[str] = "eps"
 
-    def command(self, lx: float, ly: float, e_theta: float, v_l: float, w_l: float, off: DesiredOffset) -> Command:
+    def core(self, m: Any, lx: Any, ly: Any, e_theta: Any, v_l: Any, w_l: Any, off: DesiredOffset) -> LawOut:
         ex = off.lx_d - lx
         ey = off.ly_d - ly
         e2 = ex * ex + ey * ey
         big_e = 1.0 + e2
         f1, f2 = f1_f2(off, v_l, w_l)
-        beta, fired = self.beta(ex, ey, e_theta, f1, f2)
+        ce = m.cos(e_theta)
+        se = m.sin(e_theta)
+        b = self.beta
+        if isinstance(b, BetaEq42):
+            den = ex * ce + ey * se
+            fired = den == 0.0
+            beta = (ex * f1 + ey * f2 + ey * ey) / m.where(fired, b.eps, den)
+        elif isinstance(b, BetaFeedforward):
+            beta, fired = f1, m.fabs(ex) < 0.0  # never: a False of the operands' shape
+        else:
+            beta, fired = b.value, m.fabs(ex) < 0.0
+        s = self.sign
+        sg = m.tanh(e_theta / s.width) if isinstance(s, SmoothSign) else m.sign(e_theta)
         g = self.gains
-        w = w_l - g.k1 * e_theta - (g.k2 / big_e) * ey * ey * self.sign(e_theta)  # type: ignore[operator]
-        v = g.k3 * (ex * math.cos(e_theta) - ey * math.sin(e_theta)) + beta
-        V = 0.5 * math.log1p(e2) + 0.5 * e_theta * e_theta
-        return Command(v, w, ex, ey, e_theta, beta, V, f1, f2, "eps" if fired else "")
+        w = w_l - g.k1 * e_theta - (g.k2 / big_e) * ey * ey * sg
+        v = g.k3 * (ex * ce - ey * se) + beta
+        return LawOut(v, w, ex, ey, beta, f1, f2, fired)
+
+    @classmethod
+    def from_config(cls, c: Any) -> LiXiao:
+        """From a scenario's control section (``fleet.scenario.ControlCfg``)."""
+        beta: BetaConstant | BetaEq42 | BetaFeedforward
+        if c.beta.kind == "constant":
+            beta = BetaConstant(c.beta.value)
+        elif c.beta.kind == "eq42":
+            beta = BetaEq42(c.beta.eps)
+        else:
+            beta = BetaFeedforward()
+        sign: SignFn = sign_exact if c.sign.kind == "exact" else SmoothSign(c.sign.width or 0.0)
+        return cls(Gains(c.gains.k1, c.gains.k2, c.gains.k3), beta, sign)
 
 
 # --------------------------------------------------------------------------- limits
@@ -204,54 +270,32 @@ class Limits:
     a_max: float | None = None
     alpha_max: float | None = None
 
-    def apply(self, v: float, w: float, v_prev: float, w_prev: float, dt: float) -> tuple[float, float]:
-        """Saturate (v, w); rate limits act relative to the previous applied command over dt [s]."""
+    def apply(self, v: Any, w: Any, v_prev: Any, w_prev: Any, dt: float, m: Any = ScalarOps) -> tuple[Any, Any]:
+        """Saturate (v, w) (floats, or arrays with ``m = NumpyOps``); rate limits act relative to the
+        previous applied command over dt [s]."""
         if self.a_max is not None:
             dv = self.a_max * dt
-            v = min(max(v, v_prev - dv), v_prev + dv)
+            v = m.minimum(m.maximum(v, v_prev - dv), v_prev + dv)
         if self.alpha_max is not None:
             dw = self.alpha_max * dt
-            w = min(max(w, w_prev - dw), w_prev + dw)
+            w = m.minimum(m.maximum(w, w_prev - dw), w_prev + dw)
         if self.v_max is not None:
             lo = -self.v_max if self.v_min is None else self.v_min
-            v = min(max(v, lo), self.v_max)
+            v = m.minimum(m.maximum(v, lo), self.v_max)
         elif self.v_min is not None:
-            v = max(v, self.v_min)
+            v = m.maximum(v, self.v_min)
         if self.w_max is not None:
-            w = min(max(w, -self.w_max), self.w_max)
+            w = m.minimum(m.maximum(w, -self.w_max), self.w_max)
         return v, w
 
-
-LAWS: dict[str, type] = {"li_xiao": LiXiao}  # the laws below add themselves
+    @classmethod
+    def from_config(cls, c: Any) -> Limits:
+        """From a scenario's control section (``fleet.scenario.ControlCfg``)."""
+        lim = c.limits
+        return cls(lim.v_max, lim.w_max, lim.v_min, lim.a_max, lim.alpha_max)
 
 
 # --------------------------------------------------------------------------- laws that hold
-#
-# The laws below are written once, as functions of an "ops" namespace ``m`` that is
-# either ``ScalarOps`` (floats, for the simulator and the follower process) or the
-# numpy namespace of ``fleet.batch`` (arrays over samples, for ``fleet sweep``).  Both
-# paths run the same arithmetic in the same order, so they cannot drift apart.  Guards
-# are written with ``m.where`` on safe denominators (both branches are evaluated).
-
-
-class ScalarOps:
-    """Float implementations of the few operations the law cores use."""
-
-    sin = staticmethod(math.sin)
-    cos = staticmethod(math.cos)
-    atan2 = staticmethod(math.atan2)
-    sqrt = staticmethod(math.sqrt)
-    fabs = staticmethod(abs)
-    maximum = staticmethod(max)
-    tanh = staticmethod(math.tanh)
-
-    @staticmethod
-    def sign(x: float) -> float:
-        return float(sign_exact(x))
-
-    @staticmethod
-    def where(cond: bool, a: float, b: float) -> float:
-        return a if cond else b
 
 
 def slot_reference(m, v_l, w_l, off: DesiredOffset, v_stop: float):
@@ -331,7 +375,7 @@ def virtual_tracking_core(m, lx, ly, e_theta, v_l, w_l, off: DesiredOffset, g: K
 
 
 @dataclass(frozen=True, slots=True)
-class VirtualTracking:
+class VirtualTracking(LawBase):
     """Kanayama, Kimura, Miyazaki, Noguchi (1990), applied to the follower's slot.
 
     The slot (l_x^d, l_y^d) in the leader's frame is a virtual reference robot with
@@ -355,16 +399,17 @@ class VirtualTracking:
 
     gains: KanayamaGains = field(default_factory=KanayamaGains)
     name: str = "virtual_tracking"
+    flag_note: ClassVar[str] = "ref_stopped"
 
-    def command(self, lx: float, ly: float, e_theta: float, v_l: float, w_l: float, off: DesiredOffset) -> Command:
-        v, w, ex, ey, f1, f2, v_r = virtual_tracking_core(ScalarOps, lx, ly, e_theta, v_l, w_l, off, self.gains)
-        note = "ref_stopped" if v_r < self.gains.v_stop else ""
-        return Command(v, w, ex, ey, e_theta, 0.0, lyapunov(ex, ey, e_theta), f1, f2, note)
+    def core(self, m: Any, lx: Any, ly: Any, e_theta: Any, v_l: Any, w_l: Any, off: DesiredOffset) -> LawOut:
+        """``flag``: the slot stands still (v_r < v_stop)."""
+        v, w, ex, ey, f1, f2, v_r = virtual_tracking_core(m, lx, ly, e_theta, v_l, w_l, off, self.gains)
+        return LawOut(v, w, ex, ey, 0.0, f1, f2, v_r < self.gains.v_stop)
 
-    def arrays(self, m, lx, ly, e_theta, v_l, w_l, off: DesiredOffset):
-        """(v, w, ex, ey, flag) over arrays; ``flag`` is True where the reference stands still."""
-        v, w, ex, ey, _f1, _f2, v_r = virtual_tracking_core(m, lx, ly, e_theta, v_l, w_l, off, self.gains)
-        return v, w, ex, ey, v_r < self.gains.v_stop
+    @classmethod
+    def from_config(cls, c: Any) -> VirtualTracking:
+        vt = c.virtual_tracking
+        return cls(KanayamaGains(vt.kx, vt.ky, vt.kth, vt.v_stop))
 
 
 @dataclass(frozen=True, slots=True)
@@ -429,7 +474,7 @@ def desai_lpsi_core(m, lx, ly, e_theta, v_l, w_l, off: DesiredOffset, g: DesaiGa
 
 
 @dataclass(frozen=True, slots=True)
-class DesaiLpsi:
+class DesaiLpsi(LawBase):
     """The l-psi controller of Desai, Ostrowski and Kumar (ICRA 1998; IEEE T-RA 17(6), 2001).
 
     The follower's off-axle point P (distance d ahead of its axle) is held at distance l
@@ -462,45 +507,23 @@ class DesaiLpsi:
 
     gains: DesaiGains = field(default_factory=DesaiGains)
     name: str = "desai_lpsi"
+    flag_note: ClassVar[str] = "singular"
 
-    def command(self, lx: float, ly: float, e_theta: float, v_l: float, w_l: float, off: DesiredOffset) -> Command:
-        v, w, ex, ey, f1, f2, singular = desai_lpsi_core(ScalarOps, lx, ly, e_theta, v_l, w_l, off, self.gains)
-        return Command(v, w, ex, ey, e_theta, 0.0, lyapunov(ex, ey, e_theta), f1, f2, "singular" if singular else "")
+    def core(self, m: Any, lx: Any, ly: Any, e_theta: Any, v_l: Any, w_l: Any, off: DesiredOffset) -> LawOut:
+        """``flag``: a singularity was guarded."""
+        v, w, ex, ey, f1, f2, singular = desai_lpsi_core(m, lx, ly, e_theta, v_l, w_l, off, self.gains)
+        return LawOut(v, w, ex, ey, 0.0, f1, f2, singular)
 
-    def arrays(self, m, lx, ly, e_theta, v_l, w_l, off: DesiredOffset):
-        """(v, w, ex, ey, singular) over arrays."""
-        v, w, ex, ey, _f1, _f2, singular = desai_lpsi_core(m, lx, ly, e_theta, v_l, w_l, off, self.gains)
-        return v, w, ex, ey, singular
-
-
-def li_xiao_arrays(law: LiXiao, m, lx, ly, e_theta, v_l, w_l, off: DesiredOffset):
-    """``LiXiao.command`` over arrays, (33), (36), for the batch engine: (v, w, ex, ey, eps_fired).
-
-    Same arithmetic in the same order as the scalar method (a test compares them).
-    """
-    ex = off.lx_d - lx
-    ey = off.ly_d - ly
-    e2 = ex * ex + ey * ey
-    big_e = 1.0 + e2
-    f1, f2 = f1_f2(off, v_l, w_l)
-    ce = m.cos(e_theta)
-    se = m.sin(e_theta)
-    b = law.beta
-    if isinstance(b, BetaEq42):
-        den = ex * ce + ey * se
-        fired = den == 0.0
-        beta = (ex * f1 + ey * f2 + ey * ey) / m.where(fired, b.eps, den)
-    elif isinstance(b, BetaFeedforward):
-        beta, fired = f1, m.fabs(ex) < 0.0
-    else:
-        beta, fired = b.value, m.fabs(ex) < 0.0
-    s = law.sign
-    sg = m.sign(e_theta) if s is sign_exact else m.tanh(e_theta / s.width)  # type: ignore[attr-defined]
-    g = law.gains
-    w = w_l - g.k1 * e_theta - (g.k2 / big_e) * ey * ey * sg
-    v = g.k3 * (ex * ce - ey * se) + beta
-    return v, w, ex, ey, fired
+    @classmethod
+    def from_config(cls, c: Any) -> DesaiLpsi:
+        ds = c.desai_lpsi
+        return cls(DesaiGains(ds.k_l, ds.k_psi, ds.d, ds.l_min, ds.cos_min, ds.v_stop))
 
 
-LAWS["virtual_tracking"] = VirtualTracking
-LAWS["desai_lpsi"] = DesaiLpsi
+# The one registry of laws: a scenario's ``control.law`` names one of these.
+LAWS: dict[str, type[LiXiao] | type[VirtualTracking] | type[DesaiLpsi]] = {
+    "li_xiao": LiXiao,
+    "virtual_tracking": VirtualTracking,
+    "desai_lpsi": DesaiLpsi,
+}
+LAW_NAMES: tuple[str, ...] = tuple(LAWS)

@@ -13,41 +13,87 @@ follower process does at a control instant ``now`` [s since the epoch]:
    robot would otherwise keep driving on the law's feed-forward speed beta.
 2. latency compensation (switchable): both poses are moved forward to ``now``
    along their unicycle arcs from their stamp with their v and w.
-3. eq. (1) relative coordinates, the desired offset (3)-(5) at ``t = now - start``,
+3. ``control_step``: eq. (1) relative coordinates, the desired offset (3)-(5) at ``t = now - start``,
    the law with the leader's *measured* (v, w) from its pose message (a leader may
-   itself be a follower), then actuator limits.
+   itself be a follower), then actuator limits; a non-finite command becomes zero.
 
-The formation record it returns follows the recording contract (FORMATION_NUMERIC).
+``control_step`` is step 3 alone, written once for floats and for arrays: the batch
+engine (`fleet sweep`) runs it over samples, ``FollowerCore.step`` on floats.  `fleet sim`
+and the follower process both drive ``FollowerCore.step``, so a change to the step shows
+in every engine.  The formation record it returns is ``messages.FormationRecord``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
-from fleet.control import ControlLaw, Limits
-from fleet.messages import PoseMsg
-from fleet.model import relative_coordinates, unicycle_step
+from fleet.control import Command, ControlLaw, LawOut, Limits, lyapunov
+from fleet.messages import (
+    LEADER_LOST,
+    OK,
+    STALE_POSE,
+    STOPPED,
+    UPSTREAM_LOST,
+    FormationRecord,
+    PoseMsg,
+    formation_record,
+)
+from fleet.model import relative_coordinates, relative_core, unicycle_step
 from fleet.motion import Motion
-from fleet.offset import OffsetProfile
+from fleet.offset import DesiredOffset, OffsetProfile
+from fleet.ops import ScalarOps
 
-OK = "ok"
-LEADER_LOST = "leader_lost"
-UPSTREAM_LOST = "upstream_lost"
-STALE_POSE = "stale_pose"
-STOPPED = "stopped"
+__all__ = ["LEADER_LOST", "OK", "STALE_POSE", "STOPPED", "UPSTREAM_LOST", "FollowerCore", "LeaderCore", "Tick"]
 
 
 class Tick(NamedTuple):
     """One control instant's output: the command [m/s, rad/s], the state, and the formation record
-    (values in ``messages.FORMATION_NUMERIC`` order, or None when a pose is missing), the law's note."""
+    (None when a pose is missing)."""
 
     v: float
     w: float
     state: str
-    record: tuple[float, ...] | None
-    note: str = ""
+    record: FormationRecord | None
+
+
+class Step(NamedTuple):
+    """``control_step``'s output (floats or arrays): eq. (1)'s ``lx``, ``ly`` [m; leader frame] and
+    ``e_theta`` [rad], the law's output ``law`` (before limits), and the command ``v``, ``w`` after limits."""
+
+    lx: Any
+    ly: Any
+    e_theta: Any
+    law: LawOut
+    v: Any
+    w: Any
+
+
+def control_step(
+    m: Any,
+    law: ControlLaw,
+    limits: Limits,
+    off: DesiredOffset,
+    leader: tuple[Any, Any, Any, Any, Any, Any, Any],
+    own: tuple[Any, Any, Any],
+    v_prev: Any,
+    w_prev: Any,
+    dt: float,
+) -> Step:
+    """Eq. (1), the law, the actuator limits, and the non-finite guard, for floats or arrays (``fleet.ops``).
+
+    ``leader`` is (x, y, sin th, cos th, th, v, w) [m, m, -, -, rad, m/s, rad/s] (sin and cos passed
+    in because the batch engine computes them once per robot and step); ``own`` is (x, y, th).
+    ``v_prev``, ``w_prev`` the command applied over the last ``dt`` [s], for rate limits.
+    A non-finite law output (an unbounded term) becomes a zero command, never a robot's input.
+    """
+    xl, yl, sl, cl, thl, vl, wl = leader
+    lx, ly, eth = relative_core(m, xl, yl, sl, cl, thl, own[0], own[1], own[2])
+    o = law.core(m, lx, ly, eth, vl, wl, off)
+    v, w = limits.apply(o.v, o.w, v_prev, w_prev, dt, m)
+    good = m.isfinite(v) & m.isfinite(w)
+    return Step(lx, ly, eth, o, m.where(good, v, 0.0), m.where(good, w, 0.0))
 
 
 def extrapolate(p: PoseMsg, now: float) -> tuple[float, float, float]:
@@ -55,11 +101,13 @@ def extrapolate(p: PoseMsg, now: float) -> tuple[float, float, float]:
     dt = now - p.stamp
     if dt <= 0.0 or (p.v == 0.0 and p.w == 0.0):
         return p.x, p.y, p.theta
-    return tuple(unicycle_step(p.x, p.y, p.theta, p.v, p.w, dt))  # type: ignore[return-value]
+    return unicycle_step(p.x, p.y, p.theta, p.v, p.w, dt)
 
 
 @dataclass(slots=True)
 class FollowerCore:
+    """A follower's tick (module docstring); ``law_name`` and ``leader`` go into its records."""
+
     law: ControlLaw
     limits: Limits
     offset: OffsetProfile
@@ -67,6 +115,7 @@ class FollowerCore:
     period: float = 0.02  # nominal control period [s], for rate limits
     stale_after: float = 0.5
     latency_compensation: bool = True
+    leader: str = ""
     v_prev: float = 0.0
     w_prev: float = 0.0
     last_now: float | None = None
@@ -78,7 +127,11 @@ class FollowerCore:
         own: PoseMsg | None,
         leader_alive: bool = True,
         upstream_ok: bool = True,
+        truth: tuple[PoseMsg, PoseMsg] | None = None,
     ) -> Tick:
+        """The tick at ``now``; ``truth`` (the simulator's true leader and own poses at ``now``), when the
+        poses given are measured ones, makes the record carry the true errors (eq. 1, 26) while the law
+        acts on what was measured."""
         dt = self.period if self.last_now is None else min(max(now - self.last_now, 0.0), 2.0 * self.period)
         self.last_now = now
         if own is None or now - own.stamp > self.stale_after:
@@ -94,27 +147,30 @@ class FollowerCore:
             return Tick(0.0, 0.0, state, None)
         if state == OK and self.latency_compensation:
             xl, yl, thl = extrapolate(leader, now)
-            xf, yf, thf = extrapolate(own, now)
+            own_xyt = extrapolate(own, now)
         else:
             xl, yl, thl = leader.x, leader.y, leader.theta
-            xf, yf, thf = own.x, own.y, own.theta
-        rel = relative_coordinates(xl, yl, thl, xf, yf, thf)
+            own_xyt = (own.x, own.y, own.theta)
         t = now - self.start
         off = self.offset.at(t)
-        cmd = self.law.command(rel.lx, rel.ly, rel.e_theta, leader.v, leader.w, off)
-        if state == OK:
-            v, w = self.limits.apply(cmd.v, cmd.w, self.v_prev, self.w_prev, dt)
-        else:
-            v = w = 0.0  # a failsafe stop ignores rate limits
-        if not (math.isfinite(v) and math.isfinite(w)):
-            v = w = 0.0
-        self.v_prev, self.w_prev = v, w
-        ex, ey = cmd.ex, cmd.ey
-        rec = (
-            t, rel.lx, rel.ly, off.lx_d, off.ly_d, off.l, off.phi, ex, ey, math.hypot(ex, ey),
-            cmd.e_theta, cmd.V, cmd.beta, cmd.f1, cmd.f2, cmd.v, cmd.w, v, w,
+        law = self.law
+        st = control_step(
+            ScalarOps, law, self.limits, off,
+            (xl, yl, math.sin(thl), math.cos(thl), thl, leader.v, leader.w), own_xyt,
+            self.v_prev, self.w_prev, dt,
         )  # fmt: skip
-        return Tick(v, w, state, rec, cmd.note)
+        v, w = (st.v, st.w) if state == OK else (0.0, 0.0)  # a failsafe stop ignores rate limits
+        self.v_prev, self.w_prev = v, w
+        o = st.law
+        if truth is None:
+            lx, ly, eth, ex, ey = st.lx, st.ly, st.e_theta, o.ex, o.ey
+        else:
+            lt, ot = truth
+            lx, ly, eth = relative_coordinates(lt.x, lt.y, lt.theta, ot.x, ot.y, ot.theta)
+            ex, ey = off.lx_d - lx, off.ly_d - ly
+        note = law.flag_note if o.flag else ""  # type: ignore[attr-defined]
+        cmd = Command(o.v, o.w, ex, ey, eth, o.beta, lyapunov(ex, ey, eth), o.f1, o.f2, note)
+        return Tick(v, w, state, formation_record(t, lx, ly, off, cmd, v, w, self.leader, law.name, state))
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,8 +1,29 @@
-"""Message encodings shared by the Zenoh keys and the MCAP recording (DESIGN.md's contract).
+"""The data contract: every payload the fleet sends, records or reads, in one module.
 
-JSON, so ``z_sub``, Foxglove and a person can read them.  Floats are written with
-``repr`` (shortest round-trip form), so a recording can be recomputed exactly.
-Pure: encoding and decoding only.
+One named type per payload, one encoder and one strict decoder for each:
+
+=================  ==============================  =========================================
+payload            type                            key (docs/zenoh.md has the key table)
+=================  ==============================  =========================================
+pose               ``PoseMsg``                     ``<ns>/<robot>/pose``
+velocity command   ``CmdVel``                      ``<ns>/<robot>/cmd_vel``
+formation record   ``FormationRecord``             ``<ns>/<robot>/formation``
+controller status  ``ControllerStatus``            ``<ns>/<robot>/status``
+robot-agent status ``RobotStatus``                 ``<ns>/<robot>/status/robot``
+run control        ``RunStart`` / ``RunStop``      ``<ns>/_run/start`` / ``<ns>/_run/stop``
+=================  ==============================  =========================================
+
+The recording (MCAP) carries the pose and formation payloads with the JSON schemas
+below (``POSE_SCHEMA``, ``FORMATION_SCHEMA``); docs/design.md states the recording
+contract.  JSON, so ``z_sub``, Foxglove and a person can read the bytes; orjson writes
+floats in their shortest round-trip form, so a recording can be recomputed exactly.
+
+Nothing received is trusted: every ``decode_*`` raises ``MessageError`` (a ValueError)
+for anything that is not the contract (not JSON, not an object, a field missing, of the
+wrong type or not finite), so a receiver counts and drops it in one ``except``.
+Unknown fields are ignored, so a newer sender does not break an older receiver.
+
+Pure: encoding and decoding only, no I/O, no clock.
 """
 
 from __future__ import annotations
@@ -14,13 +35,371 @@ import orjson
 
 SCHEMA_VERSION = 1
 
-POSE_FIELDS = ("t", "x", "y", "theta", "v", "w")
-FORMATION_NUMERIC = (
-    "t", "lx", "ly", "lx_d", "ly_d", "l_d", "phi_d", "ex", "ey", "dist", "e_theta",
-    "V", "beta", "f1", "f2", "v_law", "w_law", "v_cmd", "w_cmd",
-)  # fmt: skip
-FORMATION_TEXT = ("leader", "law", "state", "note")
 
+class MessageError(ValueError):
+    """A payload that does not follow the contract (the reason in one line)."""
+
+
+# --------------------------------------------------------------------------- strict field readers
+
+
+def _obj(data: bytes | str) -> dict[str, Any]:
+    try:
+        d = orjson.loads(data)
+    except orjson.JSONDecodeError as e:
+        raise MessageError(f"not JSON: {e}") from None
+    if not isinstance(d, dict):
+        raise MessageError(f"not a JSON object but {type(d).__name__}")
+    return d
+
+
+def _num(d: dict[str, Any], k: str) -> float:
+    """A finite number (bool is not a number here)."""
+    v = d.get(k)
+    if type(v) is float:
+        if not math.isfinite(v):
+            raise MessageError(f"{k}: not finite")
+        return v
+    if type(v) is int:
+        f = float(v)  # may overflow for huge ints: OverflowError is not a ValueError
+        if not math.isfinite(f):
+            raise MessageError(f"{k}: not finite")
+        return f
+    if v is None:
+        raise MessageError(f"{k}: missing")
+    raise MessageError(f"{k}: not a number ({type(v).__name__})")
+
+
+def _opt_num(d: dict[str, Any], k: str) -> float | None:
+    return None if d.get(k) is None else _num(d, k)
+
+
+def _int(d: dict[str, Any], k: str) -> int:
+    v = d.get(k)
+    if type(v) is not int:
+        raise MessageError(f"{k}: not an integer" if v is not None else f"{k}: missing")
+    return v
+
+
+def _opt_int(d: dict[str, Any], k: str) -> int | None:
+    return None if d.get(k) is None else _int(d, k)
+
+
+def _str(d: dict[str, Any], k: str, default: str | None = None) -> str:
+    v = d.get(k, default)
+    if not isinstance(v, str):
+        raise MessageError(f"{k}: not a string" if v is not None else f"{k}: missing")
+    return v
+
+
+def _finite(x: float) -> float:
+    # JSON has no inf/NaN; an unbounded law term (eq. 42's beta) is clipped to a huge finite value.
+    if math.isfinite(x):
+        return x
+    return 0.0 if math.isnan(x) else math.copysign(1e300, x)
+
+
+# --------------------------------------------------------------------------- pose
+
+POSE_FIELDS = ("t", "x", "y", "theta", "v", "w")
+
+
+class PoseMsg(NamedTuple):
+    """A robot's pose: ``t`` [s; sim time in `fleet sim`, since the run's start in `fleet up`],
+    ``x``, ``y`` [m; world ENU], ``theta`` [rad; CCW from east, in (-pi, pi]], ``v`` [m/s] and
+    ``w`` [rad/s] being applied, and ``stamp`` [s] the instant the pose holds for (wall clock,
+    since the Unix epoch, on Zenoh; equal to ``t`` in `fleet sim`)."""
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+    stamp: float
+
+
+def encode_pose(t: float, x: float, y: float, theta: float, v: float, w: float) -> bytes:
+    """The recording's pose message (no wall-clock stamp: `fleet sim`'s)."""
+    return orjson.dumps({"v_schema": SCHEMA_VERSION, "t": t, "x": x, "y": y, "theta": theta, "v": v, "w": w})
+
+
+def encode_pose_stamped(t: float, x: float, y: float, theta: float, v: float, w: float, stamp_ns: int) -> bytes:
+    """A pose message on Zenoh: the recording's pose fields plus ``stamp_ns`` (wall clock, ns since the epoch)."""
+    return orjson.dumps(
+        {"v_schema": SCHEMA_VERSION, "t": t, "x": x, "y": y, "theta": theta, "v": v, "w": w, "stamp_ns": stamp_ns}
+    )
+
+
+def decode_pose(data: bytes | str) -> PoseMsg:
+    """A pose from Zenoh (``stamp_ns`` required) or from a recording (``stamp`` then = ``t``)."""
+    d = _obj(data)
+    t = _num(d, "t")
+    ns = _opt_int(d, "stamp_ns")
+    return PoseMsg(
+        t, _num(d, "x"), _num(d, "y"), _num(d, "theta"), _num(d, "v"), _num(d, "w"), t if ns is None else ns * 1e-9
+    )
+
+
+# --------------------------------------------------------------------------- velocity command
+
+
+class CmdVel(NamedTuple):
+    """A velocity command: ``v`` [m/s] along the heading, ``w`` [rad/s; CCW], ``stamp`` [s since the epoch]
+    when it was sent, ``src_stamp`` [s since the epoch] the stamp of the leader pose it answers (None for a
+    root's command or a stop; what the latency benchmark measures from)."""
+
+    v: float
+    w: float
+    stamp: float
+    src_stamp: float | None = None
+
+
+def encode_cmd(v: float, w: float, stamp_ns: int, src_stamp_ns: int | None = None) -> bytes:
+    return orjson.dumps(
+        {"v_schema": SCHEMA_VERSION, "v": v, "w": w, "stamp_ns": stamp_ns, "src_stamp_ns": src_stamp_ns}
+    )
+
+
+def decode_cmd(data: bytes | str) -> CmdVel:
+    d = _obj(data)
+    src = _opt_int(d, "src_stamp_ns")
+    return CmdVel(_num(d, "v"), _num(d, "w"), _int(d, "stamp_ns") * 1e-9, None if src is None else src * 1e-9)
+
+
+# --------------------------------------------------------------------------- formation record
+
+
+class FormationRecord(NamedTuple):
+    """One follower's formation state at one instant (the recording contract's formation channel).
+
+    Lengths [m; leader body frame], angles [rad], speeds [m/s], rates [rad/s].  ``v_law``/``w_law``
+    are the law's command before the actuator limits, ``v_cmd``/``w_cmd`` what the robot is told
+    (after the limits; zero in a failsafe).  ``FORMATION_DESC`` says what each field is.
+    """
+
+    t: float
+    lx: float
+    ly: float
+    lx_d: float
+    ly_d: float
+    l_d: float
+    phi_d: float
+    ex: float
+    ey: float
+    dist: float
+    e_theta: float
+    V: float
+    beta: float
+    f1: float
+    f2: float
+    v_law: float
+    w_law: float
+    v_cmd: float
+    w_cmd: float
+    leader: str
+    law: str
+    state: str
+    note: str
+
+
+FORMATION_FIELDS: tuple[str, ...] = FormationRecord._fields
+FORMATION_TEXT = ("leader", "law", "state", "note")
+FORMATION_NUMERIC: tuple[str, ...] = tuple(k for k in FORMATION_FIELDS if k not in FORMATION_TEXT)
+_N_NUMERIC = len(FORMATION_NUMERIC)
+
+
+def formation_record(
+    t: float,
+    lx: float,
+    ly: float,
+    off: Any,
+    cmd: Any,
+    v_cmd: float,
+    w_cmd: float,
+    leader: str,
+    law: str,
+    state: str,
+) -> FormationRecord:
+    """The one builder: from eq. (1)'s (lx, ly), the desired offset ``off`` (``offset.DesiredOffset``,
+    eqs. 3-5) and the law's output ``cmd`` (``control.Command``), and what the robot is told."""
+    ex, ey = cmd.ex, cmd.ey
+    return FormationRecord(
+        t, lx, ly, off.lx_d, off.ly_d, off.l, off.phi, ex, ey, math.hypot(ex, ey), cmd.e_theta, cmd.V,
+        cmd.beta, cmd.f1, cmd.f2, cmd.v, cmd.w, v_cmd, w_cmd, leader, law, state, cmd.note,
+    )  # fmt: skip
+
+
+def encode_formation(rec: FormationRecord) -> bytes:
+    """A formation record as JSON (orjson, in C: `fleet sim` writes one per follower-step)."""
+    d: dict[str, Any] = dict(zip(FORMATION_FIELDS, rec, strict=True))
+    if not math.isfinite(sum(rec[:_N_NUMERIC])):
+        # JSON has no inf/NaN; only an unbounded law term (eq. 42's beta) can get here.
+        for k in FORMATION_NUMERIC:
+            d[k] = _finite(d[k])
+    d["v_schema"] = SCHEMA_VERSION
+    return orjson.dumps(d)
+
+
+def decode_formation(data: bytes | str) -> FormationRecord:
+    d = _obj(data)
+    nums = [_num(d, k) for k in FORMATION_NUMERIC]
+    return FormationRecord(*nums, _str(d, "leader"), _str(d, "law", ""), _str(d, "state", "ok"), _str(d, "note", ""))
+
+
+# --------------------------------------------------------------------------- status
+
+# Controller states (``ControllerStatus.state``, ``FormationRecord.state``).
+OK = "ok"
+LEADER_LOST = "leader_lost"
+UPSTREAM_LOST = "upstream_lost"
+STALE_POSE = "stale_pose"
+STOPPED = "stopped"
+WAITING = "waiting"
+FAILSAFE_STATES = (LEADER_LOST, UPSTREAM_LOST, STALE_POSE)
+
+
+class ControllerStatus(NamedTuple):
+    """A controller's live state on ``<ns>/<robot>/status`` (for `fleet up`'s table and the robot's
+    followers, whose ``upstream_lost`` failsafe reads ``state``).  ``t`` [s since the run's start],
+    ``dist`` [m] and ``e_theta`` [rad] from the last formation record, ``v``, ``w`` the last command
+    [m/s, rad/s], ``rate_hz`` the measured control rate, ``missed`` deadlines, ``ticks`` so far,
+    ``stamp`` [s since the epoch]."""
+
+    robot: str
+    kind: str  # "leader" | "follower"
+    state: str
+    leader: str = ""
+    t: float | None = None
+    dist: float | None = None
+    e_theta: float | None = None
+    v: float | None = None
+    w: float | None = None
+    rate_hz: float | None = None
+    missed: int | None = None
+    ticks: int | None = None
+    stamp: float | None = None
+
+
+def encode_status(s: ControllerStatus) -> bytes:
+    d: dict[str, Any] = {"v_schema": SCHEMA_VERSION}
+    for k, v in zip(ControllerStatus._fields, s, strict=True):
+        if k == "stamp":
+            if v is not None:
+                d["stamp_ns"] = round(v * 1e9)
+        elif v is not None:
+            d[k] = _finite(v) if isinstance(v, float) else v
+    return orjson.dumps(d)
+
+
+def decode_status(data: bytes | str) -> ControllerStatus:
+    d = _obj(data)
+    ns = _opt_int(d, "stamp_ns")
+    return ControllerStatus(
+        _str(d, "robot"),
+        _str(d, "kind"),
+        _str(d, "state"),
+        _str(d, "leader", ""),
+        _opt_num(d, "t"),
+        _opt_num(d, "dist"),
+        _opt_num(d, "e_theta"),
+        _opt_num(d, "v"),
+        _opt_num(d, "w"),
+        _opt_num(d, "rate_hz"),
+        _opt_int(d, "missed"),
+        _opt_int(d, "ticks"),
+        None if ns is None else ns * 1e-9,
+    )
+
+
+class RobotStatus(NamedTuple):
+    """A robot agent's own state on ``<ns>/<robot>/status/robot`` (the MAVLink bridge: connecting,
+    arming, ready, idle, ok, stale, link_lost, takeover, stopped, refused, link_error), with a
+    human-readable ``text``, the rover's ``url``, its flight ``mode`` and ``armed`` flag when known,
+    ``elapsed_s`` [s] of a wait that goes on, and ``stamp`` [s since the epoch]."""
+
+    robot: str
+    kind: str
+    state: str
+    text: str = ""
+    url: str = ""
+    mode: str | None = None
+    armed: bool | None = None
+    elapsed_s: float | None = None
+    stamp: float | None = None
+
+
+def encode_robot_status(s: RobotStatus) -> bytes:
+    d: dict[str, Any] = {"v_schema": SCHEMA_VERSION}
+    for k, v in zip(RobotStatus._fields, s, strict=True):
+        if k == "stamp":
+            if v is not None:
+                d["stamp_ns"] = round(v * 1e9)
+        elif v is not None:
+            d[k] = v
+    return orjson.dumps(d)
+
+
+def decode_robot_status(data: bytes | str) -> RobotStatus:
+    d = _obj(data)
+    armed = d.get("armed")
+    if armed is not None and not isinstance(armed, bool):
+        raise MessageError("armed: not a boolean")
+    mode = d.get("mode")
+    if mode is not None and not isinstance(mode, str):
+        raise MessageError("mode: not a string")
+    ns = _opt_int(d, "stamp_ns")
+    return RobotStatus(
+        _str(d, "robot"),
+        _str(d, "kind", "robot"),
+        _str(d, "state"),
+        _str(d, "text", ""),
+        _str(d, "url", ""),
+        mode,
+        armed,
+        _opt_num(d, "elapsed_s"),
+        None if ns is None else ns * 1e-9,
+    )
+
+
+# --------------------------------------------------------------------------- run control
+
+
+class RunStart(NamedTuple):
+    """`fleet up`'s start order: ``start`` [s since the epoch] the run's t = 0, ``duration`` [s]."""
+
+    start_ns: int
+    duration: float
+
+    @property
+    def start(self) -> float:
+        return self.start_ns * 1e-9
+
+
+class RunStop(NamedTuple):
+    """`fleet up`'s stop order: every robot to zero velocity; ``at_ns`` [ns since the epoch] when it was sent."""
+
+    at_ns: int
+
+
+def encode_run_start(start_ns: int, duration: float) -> bytes:
+    return orjson.dumps({"v_schema": SCHEMA_VERSION, "start_ns": start_ns, "duration": duration})
+
+
+def decode_run_start(data: bytes | str) -> RunStart:
+    d = _obj(data)
+    return RunStart(_int(d, "start_ns"), _num(d, "duration"))
+
+
+def encode_run_stop(at_ns: int) -> bytes:
+    return orjson.dumps({"v_schema": SCHEMA_VERSION, "at_ns": at_ns})
+
+
+def decode_run_stop(data: bytes | str) -> RunStop:
+    return RunStop(_int(_obj(data), "at_ns"))
+
+
+# --------------------------------------------------------------------------- schemas (MCAP, Foxglove)
 
 POSE_SCHEMA: dict[str, Any] = {
     "title": "fleet.Pose",
@@ -37,11 +416,12 @@ POSE_SCHEMA: dict[str, Any] = {
         "theta": {"type": "number", "description": "heading [rad; CCW from east, in (-pi, pi]]"},
         "v": {"type": "number", "description": "speed along the heading [m/s]"},
         "w": {"type": "number", "description": "turn rate [rad/s; CCW positive]"},
+        "stamp_ns": {"type": "integer", "description": "wall clock [ns since the Unix epoch] (Zenoh only)"},
     },
     "required": list(POSE_FIELDS),
 }
 
-_FORMATION_DESC = {
+FORMATION_DESC = {
     "t": "time [s]",
     "leader": "the leader's robot name",
     "law": "control law name",
@@ -66,6 +446,7 @@ _FORMATION_DESC = {
     "v_cmd": "speed commanded, after saturation [m/s]",
     "w_cmd": "turn rate commanded, after saturation [rad/s]",
 }
+assert set(FORMATION_DESC) == set(FORMATION_FIELDS), "every formation field is described"
 
 FORMATION_SCHEMA: dict[str, Any] = {
     "title": "fleet.Formation",
@@ -73,111 +454,14 @@ FORMATION_SCHEMA: dict[str, Any] = {
     "type": "object",
     "properties": {
         "v_schema": {"type": "integer"},
-        **{k: {"type": "string", "description": _FORMATION_DESC[k]} for k in FORMATION_TEXT},
-        **{k: {"type": "number", "description": _FORMATION_DESC[k]} for k in FORMATION_NUMERIC},
+        **{k: {"type": "string", "description": FORMATION_DESC[k]} for k in FORMATION_TEXT},
+        **{k: {"type": "number", "description": FORMATION_DESC[k]} for k in FORMATION_NUMERIC},
     },
-    "required": [
-        "t",
-        "leader",
-        "lx",
-        "ly",
-        "lx_d",
-        "ly_d",
-        "ex",
-        "ey",
-        "e_theta",
-        "V",
-        "beta",
-        "v_cmd",
-        "w_cmd",
-    ],
+    "required": ["t", "leader", "lx", "ly", "lx_d", "ly_d", "ex", "ey", "e_theta", "V", "beta", "v_cmd", "w_cmd"],
 }
 
-
-def _finite(x: float) -> float:
-    # JSON has no inf/NaN; an unbounded law term (eq. 42's beta) is clipped to a huge finite value.
-    if math.isfinite(x):
-        return x
-    return 0.0 if math.isnan(x) else math.copysign(1e300, x)
-
-
-def encode_pose(t: float, x: float, y: float, theta: float, v: float, w: float) -> bytes:
-    """A pose message: t [s], x, y [m; world ENU], theta [rad; CCW from east], v [m/s], w [rad/s]."""
-    return orjson.dumps({"v_schema": SCHEMA_VERSION, "t": t, "x": x, "y": y, "theta": theta, "v": v, "w": w})
-
-
-def encode_formation(values: tuple[float, ...], leader: str, law: str, state: str, note: str) -> bytes:
-    """A formation record; ``values`` in FORMATION_NUMERIC order.
-
-    orjson (C) rather than json: this runs three times per follower-step in ``fleet sim``,
-    and it writes floats in the same shortest round-trip form as repr.
-    """
-    d: dict[str, Any] = dict(zip(FORMATION_NUMERIC, values, strict=True))
-    if not math.isfinite(sum(values)):
-        # JSON has no inf/NaN; only an unbounded law term (eq. 42's beta) can get here.
-        d = {k: _finite(v) for k, v in d.items()}
-    d["v_schema"] = SCHEMA_VERSION
-    d["leader"] = leader
-    d["law"] = law
-    d["state"] = state
-    d["note"] = note
-    return orjson.dumps(d)
-
-
-def decode(data: bytes | str) -> dict[str, Any]:
-    return orjson.loads(data)
-
-
-# --------------------------------------------------------------------------- distributed fleet (Zenoh payloads)
-#
-# pose      <ns>/<robot>/pose       the recording contract's pose fields plus ``stamp_ns``
-# cmd_vel   <ns>/<robot>/cmd_vel    v [m/s], w [rad/s], stamp_ns, src_stamp_ns
-# formation <ns>/<robot>/formation  the contract's formation record (encode_formation)
-# status    <ns>/<robot>/status     a controller's (or robot's) live state, for `fleet up` and downstream followers
-# run       <ns>/_run/start|stop    the run's start epoch and the stop order from `fleet up`
-
-
-class PoseMsg(NamedTuple):
-    """A robot's pose message: ``t`` [s since the run's start], x, y [m; world ENU], theta [rad; CCW from east],
-    v [m/s], w [rad/s] being applied, and ``stamp`` [s since the Unix epoch] the instant the pose holds for."""
-
-    t: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    w: float
-    stamp: float
-
-
-def encode_pose_stamped(t: float, x: float, y: float, theta: float, v: float, w: float, stamp_ns: int) -> bytes:
-    """A pose message on Zenoh: the contract's pose fields plus ``stamp_ns`` (wall clock, ns since the epoch)."""
-    return orjson.dumps(
-        {"v_schema": SCHEMA_VERSION, "t": t, "x": x, "y": y, "theta": theta, "v": v, "w": w, "stamp_ns": stamp_ns}
-    )
-
-
-def decode_pose(data: bytes | str) -> PoseMsg:
-    d = orjson.loads(data)
-    return PoseMsg(
-        float(d["t"]),
-        float(d["x"]),
-        float(d["y"]),
-        float(d["theta"]),
-        float(d["v"]),
-        float(d["w"]),
-        int(d["stamp_ns"]) * 1e-9,
-    )
-
-
-def encode_cmd(v: float, w: float, stamp_ns: int, src_stamp_ns: int | None = None) -> bytes:
-    """A velocity command: v [m/s], w [rad/s]; ``src_stamp_ns`` is the stamp of the leader pose it answers
-    (what the latency benchmark measures from)."""
-    return orjson.dumps(
-        {"v_schema": SCHEMA_VERSION, "v": v, "w": w, "stamp_ns": stamp_ns, "src_stamp_ns": src_stamp_ns}
-    )
-
-
-def encode_json(d: dict[str, Any]) -> bytes:
-    """Status and run-control messages: a plain JSON object with the schema version."""
-    return orjson.dumps({"v_schema": SCHEMA_VERSION, **d})
+JSON_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
+    "pose": ("fleet.Pose", POSE_SCHEMA),
+    "formation": ("fleet.Formation", FORMATION_SCHEMA),
+}
+"""Channel kind -> (schema name, JSON schema): what the recorder and the live view register."""

@@ -6,26 +6,19 @@ y to the left.  ``l_x, l_y`` [m] are the follower's position in the leader's
 body frame, eq. (1); ``e_theta = theta_F - theta_L`` [rad], eq. (8), wrapped to
 (-pi, pi].
 
-Everything here is a pure function of floats: no I/O, no clock.  Functions take
-plain floats rather than small objects because the simulator calls them in its
-inner loop.
+Everything here is pure: no I/O, no clock.  Functions take plain numbers rather
+than small objects because the simulator calls them in its inner loop.  Eq. (1) and
+the unicycle step are written once (``relative_core``, ``unicycle_core``) for floats
+and for numpy arrays alike (the ops namespace ``m`` of ``fleet.ops``); the float
+functions below call them.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
-TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(a: float) -> float:
-    """Wrap an angle [rad] to (-pi, pi]."""
-    w = math.fmod(a + math.pi, TWO_PI)
-    if w <= 0.0:
-        w += TWO_PI
-    # fmod keeps a's sign, so after the shift w is in (0, 2pi]; map back to (-pi, pi].
-    return w - math.pi
+from fleet.ops import ScalarOps, wrap_angle
 
 
 class Pose(NamedTuple):
@@ -44,8 +37,8 @@ class Relative(NamedTuple):
     e_theta: float
 
 
-def relative_coordinates(x_l: float, y_l: float, th_l: float, x_f: float, y_f: float, th_f: float) -> Relative:
-    """Eq. (1) and (8): the follower's position in the leader's body frame, and e_theta.
+def relative_core(m: Any, x_l: Any, y_l: Any, s_l: Any, c_l: Any, th_l: Any, x_f: Any, y_f: Any, th_f: Any):
+    """Eq. (1) and (8) given sin and cos of th_L (``s_l``, ``c_l``): (l_x, l_y, e_theta).
 
     l_x = -(X_L - X_F) cos th_L - (Y_L - Y_F) sin th_L
     l_y =  (X_L - X_F) sin th_L - (Y_L - Y_F) cos th_L
@@ -53,9 +46,12 @@ def relative_coordinates(x_l: float, y_l: float, th_l: float, x_f: float, y_f: f
     """
     dx = x_l - x_f
     dy = y_l - y_f
-    c = math.cos(th_l)
-    s = math.sin(th_l)
-    return Relative(-dx * c - dy * s, dx * s - dy * c, wrap_angle(th_f - th_l))
+    return -dx * c_l - dy * s_l, dx * s_l - dy * c_l, m.wrap(th_f - th_l)
+
+
+def relative_coordinates(x_l: float, y_l: float, th_l: float, x_f: float, y_f: float, th_f: float) -> Relative:
+    """Eq. (1) and (8) on floats (``relative_core``)."""
+    return Relative(*relative_core(ScalarOps, x_l, y_l, math.sin(th_l), math.cos(th_l), th_l, x_f, y_f, th_f))
 
 
 def follower_from_relative(x_l: float, y_l: float, th_l: float, lx: float, ly: float, e_theta: float) -> Pose:
@@ -81,18 +77,32 @@ def relative_rates(
     )
 
 
-def unicycle_step(x: float, y: float, theta: float, v: float, w: float, dt: float) -> Pose:
-    """Exact unicycle motion over ``dt`` [s] with (v [m/s], w [rad/s]) held constant.
+ARC_MIN_DTH = 1e-9  # [rad] below this turn over a step, the arc's r = v / w is replaced by its limit
+
+
+def unicycle_core(m: Any, x: Any, y: Any, theta: Any, s0: Any, c0: Any, v: Any, w: Any, dt: float):
+    """Exact unicycle motion over ``dt`` [s] with (v [m/s], w [rad/s]) held, given sin and cos of theta.
 
     Integrating x' = v cos th, y' = v sin th, th' = w in closed form (an arc) makes
     the simulator's kinematics exact for zero-order-hold commands, so a recording
-    can be checked against the kinematics at any step size.
+    can be checked against the kinematics at any step size.  Where |w dt| < 1e-9 the
+    arc's radius v / w is ill-conditioned and the chord along the mean heading is used:
+    x + v dt cos(th + w dt / 2), with cos(th + dth/2) = (cos th + cos th1) / (2 cos(dth/2))
+    and cos(dth/2) = 1 in double precision there, so no further sine is needed.
+    Returns (x1, y1, theta1 wrapped to (-pi, pi]).
     """
     dth = w * dt
-    if abs(dth) < 1e-9:
-        # Second-order expansion of the arc; avoids 0/0 and is exact to O(dth^2).
-        mid = theta + 0.5 * dth
-        return Pose(x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), wrap_angle(theta + dth))
-    r = v / w
     th1 = theta + dth
-    return Pose(x + r * (math.sin(th1) - math.sin(theta)), y - r * (math.cos(th1) - math.cos(theta)), wrap_angle(th1))
+    s1 = m.sin(th1)
+    c1 = m.cos(th1)
+    small = m.fabs(dth) < ARC_MIN_DTH
+    r = v / m.where(small, 1.0, w)
+    half = 0.5 * v * dt
+    x1 = m.where(small, x + half * (c0 + c1), x + r * (s1 - s0))
+    y1 = m.where(small, y + half * (s0 + s1), y - r * (c1 - c0))
+    return x1, y1, m.wrap(th1)
+
+
+def unicycle_step(x: float, y: float, theta: float, v: float, w: float, dt: float) -> Pose:
+    """``unicycle_core`` on floats."""
+    return Pose(*unicycle_core(ScalarOps, x, y, theta, math.sin(theta), math.cos(theta), v, w, dt))

@@ -1,4 +1,4 @@
-"""MCAP recording and reading, by the recording contract (DESIGN.md).
+"""MCAP recording and reading, by the recording contract (docs/design.md).
 
 One MCAP file per run; topic = ``/`` + Zenoh key (``/fleet/<robot>/pose``,
 ``/fleet/<follower>/formation``); JSON messages with a jsonschema schema;
@@ -31,6 +31,14 @@ from fleet.model import follower_from_relative
 NAMESPACE = "fleet"
 
 
+def json_schemas() -> dict[str, foxglove.Schema]:
+    """The contract's channel schemas (``messages.JSON_SCHEMAS``) as foxglove-sdk schemas."""
+    return {
+        kind: foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode())
+        for kind, (name, schema) in messages.JSON_SCHEMAS.items()
+    }
+
+
 class McapWriter:
     """Writes pose and formation channels; ``chunk_size`` small keeps a crash from losing much.
 
@@ -57,14 +65,7 @@ class McapWriter:
             compression=MCAPCompression.Zstd, chunk_size=chunk_size, profile="", compression_threads=0
         )
         self._w = foxglove.open_mcap(self.path, allow_overwrite=True, context=self._ctx, writer_options=opts)
-        self._schema = {
-            "pose": foxglove.Schema(
-                name="fleet.Pose", encoding="jsonschema", data=json.dumps(messages.POSE_SCHEMA).encode()
-            ),
-            "formation": foxglove.Schema(
-                name="fleet.Formation", encoding="jsonschema", data=json.dumps(messages.FORMATION_SCHEMA).encode()
-            ),
-        }
+        self._schema = json_schemas()
         self._chan: dict[tuple[str, str], Callable[[bytes, int], None]] = {}
         self._fox: dict[str, Callable[[bytes, int], None]] | None = None
         if metadata:
@@ -162,20 +163,15 @@ class SimSink:
         if t >= self._next_scene:
             self._poses[robot] = (x, y, theta)
 
-    def formation(self, robot: str, t: float, rec: Any) -> None:
+    def formation(self, robot: str, rec: messages.FormationRecord) -> None:
         log = self._form_log.get(robot)
         if log is None:
             log = self._form_log[robot] = self.w.channel(robot, "formation")
-        c, o = rec.cmd, rec.off
-        ex, ey = c.ex, c.ey
-        vals = (
-            t, rec.lx, rec.ly, o.lx_d, o.ly_d, o.l, o.phi, ex, ey, (ex * ex + ey * ey) ** 0.5,
-            c.e_theta, c.V, c.beta, c.f1, c.f2, c.v, c.w, rec.v_cmd, rec.w_cmd,
-        )  # fmt: skip
-        log(messages.encode_formation(vals, rec.leader, rec.law, rec.state, c.note), round(t * 1e9))
+        t = rec.t
+        log(messages.encode_formation(rec), round(t * 1e9))
         if t >= self._next_scene and rec.leader in self._poses:
             xl, yl, thl = self._poses[rec.leader]
-            slot = follower_from_relative(xl, yl, thl, o.lx_d, o.ly_d, 0.0)
+            slot = follower_from_relative(xl, yl, thl, rec.lx_d, rec.ly_d, 0.0)
             self._slots[robot] = (rec.leader, slot.x, slot.y)
 
     def end_step(self, t: float) -> None:

@@ -21,7 +21,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
-from fleet import control, formation, motion, offset
+from fleet import control, formation
 
 
 class ScenarioError(Exception):
@@ -173,8 +173,8 @@ class DesaiCfg(_Strict):
     v_stop: PosNum = Field(1e-3, description="slot speed [m/s] below which the slot counts as standing still")
 
 
-LawName = Literal["li_xiao", "virtual_tracking", "desai_lpsi"]
-LAW_NAMES: tuple[str, ...] = ("li_xiao", "virtual_tracking", "desai_lpsi")
+LAW_NAMES = control.LAW_NAMES  # the registry is control.LAWS
+LawName = Literal["li_xiao", "virtual_tracking", "desai_lpsi"]  # pydantic's check and message; a test ties it to LAWS
 
 
 class ControlCfg(_Strict):
@@ -474,26 +474,7 @@ class Scenario(_Strict):
         return self.control.model_copy(update={k: getattr(r.control, k) for k in r.control.model_fields_set})
 
 
-# --------------------------------------------------------------------------- runtime objects
-
-
-def build_law(c: ControlCfg) -> control.ControlLaw:
-    """The law ``c.law`` names, with its parameters."""
-    if c.law == "virtual_tracking":
-        vt = c.virtual_tracking
-        return control.VirtualTracking(control.KanayamaGains(vt.kx, vt.ky, vt.kth, vt.v_stop))
-    if c.law == "desai_lpsi":
-        ds = c.desai_lpsi
-        return control.DesaiLpsi(control.DesaiGains(ds.k_l, ds.k_psi, ds.d, ds.l_min, ds.cos_min, ds.v_stop))
-    beta: control.BetaConstant | control.BetaEq42 | control.BetaFeedforward
-    if c.beta.kind == "constant":
-        beta = control.BetaConstant(c.beta.value)
-    elif c.beta.kind == "eq42":
-        beta = control.BetaEq42(c.beta.eps)
-    else:
-        beta = control.BetaFeedforward()
-    sign = control.sign_exact if c.sign.kind == "exact" else control.SmoothSign(c.sign.width or 0.0)
-    return control.LiXiao(control.Gains(c.gains.k1, c.gains.k2, c.gains.k3), beta, sign)
+# --------------------------------------------------------------------------- transforms
 
 
 def with_law(sc: Scenario, law: str) -> Scenario:
@@ -503,46 +484,6 @@ def with_law(sc: Scenario, law: str) -> Scenario:
         for r in sc.robots
     ]
     return sc.model_copy(update={"control": sc.control.model_copy(update={"law": law}), "robots": robots})
-
-
-def build_limits(c: ControlCfg) -> control.Limits:
-    lim = c.limits
-    return control.Limits(lim.v_max, lim.w_max, lim.v_min, lim.a_max, lim.alpha_max)
-
-
-def build_offset(o: OffsetCfg) -> offset.ConstantRateOffset:
-    return offset.ConstantRateOffset(o.l, o.phi, o.l_rate, o.phi_rate)
-
-
-def build_motion(m: ConstantMotionCfg | SegmentsMotionCfg | None) -> motion.Motion:
-    if m is None:
-        return motion.ConstantMotion(0.0, 0.0)
-    if m.kind == "constant":
-        return motion.ConstantMotion(m.v, m.w)
-    return motion.SegmentMotion(
-        tuple(s.duration for s in m.segments),
-        tuple(s.v for s in m.segments),
-        tuple(s.w for s in m.segments),
-        m.repeat,
-    )
-
-
-def initial_poses(sc: Scenario) -> dict[str, tuple[float, float, float]]:
-    """Every robot's start pose [m, m, rad; world ENU], leaders first so relative starts resolve."""
-    from fleet.model import follower_from_relative, wrap_angle
-
-    poses: dict[str, tuple[float, float, float]] = {}
-    for name in formation.order(sc.leaders):
-        r = sc.robot(name)
-        if r.initial_relative is not None:
-            xl, yl, thl = poses[r.leader]  # type: ignore[index]
-            rel = r.initial_relative
-            poses[name] = tuple(follower_from_relative(xl, yl, thl, rel.lx, rel.ly, rel.e_theta))  # type: ignore[assignment]
-        elif r.initial is not None:
-            poses[name] = (r.initial.x, r.initial.y, wrap_angle(r.initial.theta))
-        else:
-            poses[name] = (0.0, 0.0, 0.0)
-    return poses
 
 
 # --------------------------------------------------------------------------- loading

@@ -1,18 +1,20 @@
-"""The in-process deterministic simulator: unicycles running the same control code.
+"""The in-process deterministic simulator: unicycles driven by the follower processes' own tick.
 
 Fixed step ``dt`` [s].  At each instant t_k, leaders first (``formation.order``):
 
-1. a root robot takes (v, w) from its motion profile;
-2. a follower computes eq. (1) from the current poses of itself and its leader,
-   runs its law with the leader's *applied* (v, w) at t_k, then applies the
-   actuator limits;
+1. a root robot takes (v, w) from its motion profile (``follower.LeaderCore``);
+2. a follower runs ``follower.FollowerCore.step`` (the code the follower process runs)
+   on its leader's pose message and its own, stamped t_k: eq. (1) from the current poses,
+   its law with the leader's *applied* (v, w) at t_k, then the actuator limits;
 3. every robot's pose at t_k is reported with the (v, w) it applies over
    [t_k, t_k + dt), and every follower's formation record at the same t_k;
 4. each unicycle moves exactly over the step (``model.unicycle_step``).
 
-With a ``measurement:`` section (``fleet.measure``) the law in step 2 sees instead the
-pose messages as they arrive: noisy, delayed, possibly stale (state ``stale_pose``); the
-records keep the true poses and the true errors.
+With a ``measurement:`` section (``fleet.measure``) the step in 2 gets instead the pose
+messages as they arrive: noisy, delayed (stamped when they were published), possibly
+dropped, exactly as a follower process gets them, so its failsafes (``stale_pose`` when
+the newest message is older than ``fleet.stale_after``) and its latency compensation act
+as they do in `fleet up`; the records keep the true poses and the true errors.
 
 So a recording is self-consistent: the pose of a robot at t_{k+1} follows from
 its pose and (v, w) at t_k by unicycle kinematics, and every formation record can
@@ -22,17 +24,16 @@ does I/O; records go to a ``Sink``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
 from fleet import formation
-from fleet.control import Command, ControlLaw, Limits, lyapunov
+from fleet.build import build_follower, build_leader, initial_poses
+from fleet.follower import FollowerCore, LeaderCore
 from fleet.measure import Measurement
-from fleet.model import relative_coordinates, unicycle_step
-from fleet.motion import Motion
-from fleet.offset import DesiredOffset, OffsetProfile
-from fleet.scenario import Scenario, build_law, build_limits, build_motion, build_offset, initial_poses
+from fleet.messages import OK, FormationRecord, PoseMsg
+from fleet.model import unicycle_step
+from fleet.scenario import Scenario
 
 
 class Sink(Protocol):
@@ -40,29 +41,9 @@ class Sink(Protocol):
 
     def pose(self, robot: str, t: float, x: float, y: float, theta: float, v: float, w: float) -> None: ...
 
-    def formation(self, robot: str, t: float, rec: FormationRecord) -> None: ...
+    def formation(self, robot: str, rec: FormationRecord) -> None: ...
 
     # Optional: ``end_step(t)``, called after every recorded instant's poses and formation records.
-
-
-@dataclass(slots=True)
-class FormationRecord:
-    """One follower's formation state at one instant (DESIGN.md's formation channel).
-
-    lengths [m; leader body frame], angles [rad], speeds [m/s], rates [rad/s].
-    ``v_cmd``/``w_cmd`` are after saturation (what the robot applies); ``v_law``/``w_law``
-    before it.
-    """
-
-    leader: str
-    law: str
-    lx: float
-    ly: float
-    off: DesiredOffset
-    cmd: Command
-    v_cmd: float
-    w_cmd: float
-    state: str = "ok"
 
 
 @dataclass(slots=True)
@@ -74,11 +55,10 @@ class _Robot:
     theta: float
     v: float = 0.0
     w: float = 0.0
-    motion: Motion | None = None
-    law: ControlLaw | None = None
-    limits: Limits | None = None
-    offset: OffsetProfile | None = None
+    root: LeaderCore | None = None
+    core: FollowerCore | None = None
     lead: _Robot | None = None
+    msg: PoseMsg | None = None  # its pose message at the current instant, with the (v, w) it applies
 
 
 @dataclass
@@ -117,12 +97,10 @@ class Simulator:
             x, y, th = start[name]
             r = _Robot(name, cfg.leader, x, y, th)
             if cfg.leader is None:
-                r.motion = build_motion(cfg.motion)
+                r.root = build_leader(sc, name, 0.0)
             else:
-                ctl = sc.control_of(name)
-                r.law = build_law(ctl)
-                r.limits = build_limits(ctl)
-                r.offset = build_offset(cfg.offset)  # type: ignore[arg-type]
+                # The follower process's tick, at the simulator's step: period = dt for rate limits.
+                r.core = build_follower(sc, name, 0.0, self.dt)
                 r.lead = by_name[cfg.leader]
             by_name[name] = r
             self.robots.append(r)
@@ -161,51 +139,48 @@ class Simulator:
             t = k * dt
             if meas is not None:
                 for r in self.robots:
-                    meas.publish(r.name, r.x, r.y, r.theta, r.v, r.w)
+                    meas.publish(r.name, t, r.x, r.y, r.theta, r.v, r.w)
             for r in self.robots:
-                if r.motion is not None:
-                    r.v, r.w = r.motion.at(t)
+                if r.root is not None:
+                    r.v, r.w = r.root.step(t)
+                    r.msg = PoseMsg(t, r.x, r.y, r.theta, r.v, r.w, t)
                     if meas is not None:
                         meas.set_velocity(r.name, r.v, r.w)
                     continue
-                lead = r.lead
-                assert lead is not None and r.law is not None and r.limits is not None and r.offset is not None
-                rel = relative_coordinates(lead.x, lead.y, lead.theta, r.x, r.y, r.theta)
-                off = r.offset.at(t)
-                state = "ok"
+                lead, core = r.lead, r.core
+                assert lead is not None and lead.msg is not None and core is not None
+                own = PoseMsg(t, r.x, r.y, r.theta, r.v, r.w, t)
                 if meas is None:
-                    cmd = r.law.command(rel.lx, rel.ly, rel.e_theta, lead.v, lead.w, off)
+                    tick = core.step(t, lead.msg, own)
                 else:
-                    # The law acts on what the follower sees; the record keeps the true errors.
-                    (xl, yl, thl, vl, wl), fresh_l = meas.receive(r.name, lead.name)
-                    (xo, yo, tho, _vo, _wo), fresh_o = meas.receive(r.name, r.name)
-                    seen = relative_coordinates(xl, yl, thl, xo, yo, tho)
-                    cmd = r.law.command(seen.lx, seen.ly, seen.e_theta, vl, wl, off)
-                    ex, ey = off.lx_d - rel.lx, off.ly_d - rel.ly
-                    cmd = cmd._replace(ex=ex, ey=ey, e_theta=rel.e_theta, V=lyapunov(ex, ey, rel.e_theta))
-                    if not (fresh_l and fresh_o):
-                        state = "stale_pose"
-                # Robots start at rest, so rate limits (if any) ramp up from (0, 0).
-                v, w = r.limits.apply(cmd.v, cmd.w, r.v, r.w, dt)
+                    # The tick acts on what the follower sees; the record keeps the true errors.
+                    seen_l = PoseMsg(*meas.receive(r.name, lead.name))
+                    seen_o = PoseMsg(*meas.receive(r.name, r.name))
+                    tick = core.step(t, seen_l, seen_o, truth=(lead.msg, own))
+                rec = tick.record
+                assert rec is not None  # the simulator always has both poses
+                v, w = tick.v, tick.w
                 s = summ[r.name]
-                if v != cmd.v or w != cmd.w:
+                if tick.state == OK and (v != rec.v_law or w != rec.w_law):
                     s.saturated_steps += 1
                 r.v, r.w = v, w
+                r.msg = PoseMsg(t, r.x, r.y, r.theta, v, w, t)
                 if meas is not None:
                     meas.set_velocity(r.name, v, w)
-                err = math.hypot(cmd.ex, cmd.ey)
-                s.final_error, s.final_e_theta = err, cmd.e_theta
-                s.max_error = max(s.max_error, err)
+                err = rec.dist
+                s.final_error, s.final_e_theta = err, rec.e_theta
+                if err > s.max_error:
+                    s.max_error = err
                 s.peak_v = max(s.peak_v, abs(v))
                 s.peak_w = max(s.peak_w, abs(w))
                 s.steps += 1
                 if sink is not None and k % every == 0:
-                    recs[r.name] = FormationRecord(lead.name, r.law.name, rel.lx, rel.ly, off, cmd, v, w, state)
+                    recs[r.name] = rec
             if sink is not None and k % every == 0:
                 for r in self.robots:
                     sink.pose(r.name, t, r.x, r.y, r.theta, r.v, r.w)
                 for name, rec in recs.items():
-                    sink.formation(name, t, rec)
+                    sink.formation(name, rec)
                 recs.clear()
                 if end_step is not None:
                     end_step(t)

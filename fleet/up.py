@@ -34,9 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import orjson
-
-from fleet import formation, transport
+from fleet import formation, messages, transport
 from fleet.clock import ns
 
 STARTUP_TIMEOUT_S = 60.0
@@ -91,22 +89,24 @@ class RobotStatus:
         self.keys = keys
         self.last: dict[str, tuple[str, str, float]] = {}
         self.lines: collections.deque[str] = collections.deque()
+        self.bad = 0
 
     def __call__(self, sample: Any) -> None:
         try:
-            d = orjson.loads(sample.payload.to_bytes())
-        except ValueError:
+            d = messages.decode_robot_status(sample.payload.to_bytes())
+        except messages.MessageError:
+            self.bad += 1  # counted (fleet up reports it), never acted on
             return
         robot, _ = self.keys.split(str(sample.key_expr))
-        state, text = str(d.get("state", "")), str(d.get("text", ""))
+        state, text = d.state, d.text
         now = time.monotonic()
         prev = self.last.get(robot)
         same = prev is not None and prev[:2] == (state, text)
         if same and (state not in ("connecting", "arming") or now - prev[2] < self.REPEAT_S):
             return
         self.last[robot] = (state, text, now)
-        took = f" ({d['elapsed_s']:.0f} s)" if isinstance(d.get("elapsed_s"), int | float) else ""
-        self.lines.append(f"{d.get('kind', 'robot')} {robot}: {state}{took}" + (f": {text}" if text else ""))
+        took = f" ({d.elapsed_s:.0f} s)" if d.elapsed_s is not None else ""
+        self.lines.append(f"{d.kind} {robot}: {state}{took}" + (f": {text}" if text else ""))
 
 
 class Status:
@@ -114,15 +114,23 @@ class Status:
 
     def __init__(self, keys: transport.Keys) -> None:
         self.keys = keys
-        self.by_robot: dict[str, dict[str, Any]] = {}
+        self.by_robot: dict[str, messages.ControllerStatus] = {}
+        self.bad = 0
 
     def __call__(self, sample: Any) -> None:
         try:
-            d = orjson.loads(sample.payload.to_bytes())
-        except ValueError:
+            d = messages.decode_status(sample.payload.to_bytes())
+        except messages.MessageError:
+            self.bad += 1  # counted, never shown as a robot's state
             return
         robot, _ = self.keys.split(str(sample.key_expr))
+        if d.robot != robot:
+            self.bad += 1  # a status that names another robot than its key
+            return
         self.by_robot[robot] = d
+
+
+_NO_STATUS = messages.ControllerStatus("", "", "-")  # a follower not heard from yet
 
 
 def _fmt(x: Any, f: str) -> str:
@@ -169,14 +177,14 @@ class Display:
         else:
             print(text, flush=True, file=self.stream)
 
-    def _rows(self, status: Status, room: int) -> tuple[list[tuple[str, str, dict]], int]:
-        rows = [(n, lead, status.by_robot.get(n, {})) for n, lead in self.followers]
+    def _rows(self, status: Status, room: int) -> tuple[list[tuple[str, str, messages.ControllerStatus]], int]:
+        rows = [(n, lead, status.by_robot.get(n, _NO_STATUS)) for n, lead in self.followers]
         if len(rows) <= room:
             return rows, 0
 
-        def trouble(r: tuple[str, str, dict]) -> tuple[int, float]:
-            st, dist = r[2].get("state", "-"), r[2].get("dist")
-            return (0 if st not in ("ok", "-") else 1, -(dist if isinstance(dist, int | float) else 0.0))
+        def trouble(r: tuple[str, str, messages.ControllerStatus]) -> tuple[int, float]:
+            st, dist = r[2].state, r[2].dist
+            return (0 if st not in ("ok", "-") else 1, -(dist if dist is not None else 0.0))
 
         keep = max(room - 1, 1)
         shown = sorted(rows, key=trouble)[:keep]
@@ -199,16 +207,16 @@ class Display:
             room = max(self.live.console.size.height - 8, 3)
             rows, hidden = self._rows(status, room)
             for name, lead, d in rows:
-                st = str(d.get("state", "-"))
+                st = d.state
                 style = "green" if st == "ok" else "red" if st in ("leader_lost", "upstream_lost", "stale_pose") else ""
                 tab.add_row(
                     name,
                     lead,
                     Text(st, style=style),
-                    _fmt(d.get("dist"), ".3f"),
-                    _fmt(d.get("e_theta"), ".3f"),
-                    _fmt(d.get("rate_hz"), ".1f"),
-                    _fmt(d.get("missed"), "d"),
+                    _fmt(d.dist, ".3f"),
+                    _fmt(d.e_theta, ".3f"),
+                    _fmt(d.rate_hz, ".1f"),
+                    _fmt(d.missed, "d"),
                 )
             if hidden:
                 tab.add_row(f"... {hidden} more", "", "", "", "", "", "", style="dim")
@@ -223,10 +231,10 @@ class Display:
             self.next_line = elapsed + self.PLAIN_EVERY_S
             lines = [f"t = {elapsed:5.1f} / {self.duration:g} s"]
             for name, lead in self.followers:
-                d = status.by_robot.get(name, {})
+                d = status.by_robot.get(name, _NO_STATUS)
                 lines.append(
-                    f"  {name:<12} <- {lead:<12} {d.get('state', '-'):<13} err {_fmt(d.get('dist'), '.3f'):>6} m"
-                    f"  e_theta {_fmt(d.get('e_theta'), '+.3f'):>6} rad  {_fmt(d.get('rate_hz'), '.0f'):>4} Hz"
+                    f"  {name:<12} <- {lead:<12} {d.state:<13} err {_fmt(d.dist, '.3f'):>6} m"
+                    f"  e_theta {_fmt(d.e_theta, '+.3f'):>6} rad  {_fmt(d.rate_hz, '.0f'):>4} Hz"
                 )
             print("\n".join(lines), flush=True, file=self.stream)
 
@@ -364,7 +372,7 @@ def _run(args, sc, duration, out, keys, conf, agents, expected, stop, why, tty, 
             tmp.write_text(json.dumps(doc, indent=1) + "\n")
             tmp.replace(out / "agents.json")
             start = time.time() + START_DELAY_S
-            start_msg = orjson.dumps({"start_ns": ns(start), "duration": duration, "v_schema": 1})
+            start_msg = messages.encode_run_start(ns(start), duration)
             start_pub.put(start_msg)
             print(
                 f"fleet up: {len(agents)} agents up (router {' '.join(args.listen or ['loopback'])}); "
@@ -396,7 +404,7 @@ def _run(args, sc, duration, out, keys, conf, agents, expected, stop, why, tty, 
             reason = f"{why['signal']}" if why["signal"] else "end of duration"
             print(f"fleet up: stopping ({reason}) at t = {time.time() - start:.2f} s", flush=True)
             for _ in range(3):
-                stop_pub.put(orjson.dumps({"at_ns": time.time_ns(), "v_schema": 1}))
+                stop_pub.put(messages.encode_run_stop(time.time_ns()))
                 time.sleep(SETTLE_S / 3)
             ended_badly: list[str] = []
             movers = [a for a in agents if a.kind != "recorder"]

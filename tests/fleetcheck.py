@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet import record, scenario
+from fleet import build, record, scenario
 from fleet.model import relative_coordinates
 
 REPO = Path(__file__).resolve().parent.parent
@@ -75,7 +75,7 @@ def _interp_pose(p: dict[str, np.ndarray], t: np.ndarray) -> tuple[np.ndarray, n
 def dist_from_poses(rec: record.Recording, sc: scenario.Scenario, follower: str) -> tuple[np.ndarray, np.ndarray]:
     """(t, slot distance [m]) at the follower's pose instants inside the leader's recorded span."""
     r = sc.robot(follower)
-    off = scenario.build_offset(r.offset)
+    off = build.build_offset(r.offset)
     f, lp = rec.poses[follower], rec.poses[r.leader]
     t = f["t"]
     keep = (t >= lp["t"][0]) & (t <= lp["t"][-1])

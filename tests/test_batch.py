@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from fleet import batch, control, report, scenario, sim
-from fleet.model import unicycle_step, wrap_angle
+from fleet.model import unicycle_core, unicycle_step, wrap_angle
+from fleet.ops import NumpyOps, wrap_array
 from fleet.record import Recording
 
 
@@ -19,22 +20,22 @@ def test_wrap_array_is_wrap_angle_bit_for_bit():
     a = np.concatenate(
         [np.array(vals), rng.uniform(-4 * pi, 4 * pi, 5000), np.array([np.nextafter(pi, 4), -np.nextafter(pi, 4)])]
     )
-    got = batch.wrap_array(a)
+    got = wrap_array(a)
     want = np.array([wrap_angle(float(x)) for x in a])
     assert np.array_equal(got, want)
 
 
-def test_unicycle_and_limits_arrays_match_the_scalar_ones():
+def test_unicycle_and_limits_on_arrays_match_the_scalar_ones():
     rng = np.random.default_rng(1)
     n = 500
     x, y, th = rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-math.pi, math.pi, n)
     v = rng.uniform(-1, 1, n)
     w = np.where(rng.random(n) < 0.2, rng.uniform(-1e-8, 1e-8, n), rng.uniform(-3, 3, n))  # some arcs too small
     w[:3] = 0.0
-    x1, y1, th1 = batch.unicycle_arrays(x, y, th, np.sin(th), np.cos(th), v, w, 0.01)
+    x1, y1, th1 = unicycle_core(NumpyOps, x, y, th, np.sin(th), np.cos(th), v, w, 0.01)
     lim = control.Limits(v_max=0.8, w_max=2.0, v_min=-0.3, a_max=5.0, alpha_max=40.0)
     vp, wp = rng.uniform(-1, 1, n), rng.uniform(-3, 3, n)
-    lv, lw = batch.limits_arrays(lim, v, w, vp, wp, 0.01)
+    lv, lw = lim.apply(v, w, vp, wp, 0.01, NumpyOps)
     for i in range(n):
         p = unicycle_step(float(x[i]), float(y[i]), float(th[i]), float(v[i]), float(w[i]), 0.01)
         assert (x1[i], y1[i], th1[i]) == (p.x, p.y, p.theta)
@@ -69,8 +70,8 @@ class Mem:
     def pose(self, *a: object) -> None:
         pass
 
-    def formation(self, robot: str, t: float, rec) -> None:
-        c = rec.cmd
+    def formation(self, robot: str, rec) -> None:
+        c, t = rec, rec.t
         self.leader[robot] = rec.leader
         self.rows.setdefault(robot, []).append((t, rec.lx, rec.ly, c.ex, c.ey, c.e_theta, rec.v_cmd, rec.w_cmd))
 

@@ -68,7 +68,7 @@ def test_compare_behind_circle_agrees_with_recorded_poses(tmp_path, capsys):
     assert lt["virtual_tracking"]["followers"]["follower"]["tail_err"] < 0.01
 
 
-def test_compare_delayed_variant_records_stale_poses(tmp_path):
+def test_compare_delayed_variant_follows_the_delayed_poses_and_records_true_errors(tmp_path):
     out = tmp_path / "d"
     path = ROOT / "configs/compare/behind_circle_delayed.yaml"
     assert (
@@ -80,7 +80,9 @@ def test_compare_delayed_variant_records_stale_poses(tmp_path):
     res = json.loads((out / "compare.json").read_text())
     assert res["measurement"]["delay"] == 0.1
     m = res["laws"]["virtual_tracking"]["followers"]["follower"]
-    assert 0.2 < m["lost_frac"] < 0.6
+    # 0.1 s of delay and 20 % losses keep the newest pose younger than stale_after (0.5 s): the follower
+    # extrapolates it (latency compensation, as in `fleet up`) and never stops; the records hold the true errors.
+    assert m["lost_frac"] == 0.0
     assert m["formation_vs_pose"] < 1e-9
 
 
@@ -157,9 +159,9 @@ def test_sweep_writes_summary_and_its_worst_case_replays_in_fleet_sim(tmp_path, 
         def pose(self, *a):
             pass
 
-        def formation(self, robot, t, rec):
-            self.t.append(t)
-            self.d.append(math.hypot(rec.cmd.ex, rec.cmd.ey))
+        def formation(self, robot, rec):
+            self.t.append(rec.t)
+            self.d.append(math.hypot(rec.ex, rec.ey))
 
     mem = Mem()
     sim.Simulator(worst).run(sink=mem)

@@ -32,8 +32,8 @@ class Tail:
     def pose(self, *a: object) -> None:
         pass
 
-    def formation(self, robot: str, t: float, rec) -> None:
-        self.err.append(math.hypot(rec.cmd.ex, rec.cmd.ey))
+    def formation(self, robot: str, rec) -> None:
+        self.err.append(math.hypot(rec.ex, rec.ey))
 
 
 @pytest.mark.parametrize("w", ["0.0", "0.05", "-0.1"], ids=["line", "circle-left", "circle-right"])

@@ -6,6 +6,7 @@ import re
 from rich.console import Console
 
 from fleet import transport
+from fleet.messages import ControllerStatus
 from fleet.up import Display, Status
 
 FOLLOWERS = [(f"f{i}", "leader" if i == 1 else f"f{i - 1}") for i in range(1, 13)]  # a chain of 12
@@ -14,8 +15,10 @@ FOLLOWERS = [(f"f{i}", "leader" if i == 1 else f"f{i - 1}") for i in range(1, 13
 def _status():
     st = Status(transport.Keys())
     for i, (name, _) in enumerate(FOLLOWERS, 1):
-        st.by_robot[name] = {"state": "ok", "dist": 0.01 * i, "e_theta": 0.001, "rate_hz": 50.0, "missed": 0}
-    st.by_robot["f7"] = {"state": "leader_lost", "dist": 0.5, "e_theta": 0.0, "rate_hz": 50.0, "missed": 3}
+        st.by_robot[name] = ControllerStatus(
+            name, "follower", "ok", dist=0.01 * i, e_theta=0.001, rate_hz=50.0, missed=0
+        )
+    st.by_robot["f7"] = ControllerStatus("f7", "follower", "leader_lost", dist=0.5, e_theta=0.0, rate_hz=50.0, missed=3)
     return st
 
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import math
 
+import orjson
 import pytest
 
-from fleet import formation, messages, scenario, sim
+from fleet import build, formation, messages, scenario, sim
 from fleet.clock import FakeClock
 from fleet.control import Limits
 from fleet.follower import LEADER_LOST, OK, STALE_POSE, UPSTREAM_LOST, FollowerCore, LeaderCore, extrapolate
@@ -22,7 +23,7 @@ def _core(sc=CHAIN5, name="f1", start=0.0, period=0.02, comp=True) -> FollowerCo
     r = sc.robot(name)
     c = sc.control_of(name)
     return FollowerCore(
-        scenario.build_law(c), scenario.build_limits(c), scenario.build_offset(r.offset), start, period, 0.5, comp
+        build.build_law(c), build.build_limits(c), build.build_offset(r.offset), start, period, 0.5, comp
     )
 
 
@@ -39,13 +40,15 @@ def test_step_ok_uses_eq1_and_the_law():
     tk = core.step(1.0, lead, own)
     assert tk.state == OK
     rel = relative_coordinates(0.0, 0.0, 0.3, -1.0, -1.2, 0.1)
-    off = scenario.build_offset(CHAIN5.robot("f1").offset).at(1.0)
-    cmd = scenario.build_law(CHAIN5.control).command(rel.lx, rel.ly, rel.e_theta, 0.2, 0.05, off)
-    v, w = scenario.build_limits(CHAIN5.control).apply(cmd.v, cmd.w, 0.0, 0.0, 0.02)
+    off = build.build_offset(CHAIN5.robot("f1").offset).at(1.0)
+    cmd = build.build_law(CHAIN5.control).command(rel.lx, rel.ly, rel.e_theta, 0.2, 0.05, off)
+    v, w = build.build_limits(CHAIN5.control).apply(cmd.v, cmd.w, 0.0, 0.0, 0.02)
     assert (tk.v, tk.w) == (v, w)
-    rec = dict(zip(messages.FORMATION_NUMERIC, tk.record, strict=True))
-    assert rec["lx"] == rel.lx and rec["ly"] == rel.ly and rec["v_cmd"] == v and rec["w_cmd"] == w
-    assert rec["dist"] == pytest.approx(math.hypot(off.lx_d - rel.lx, off.ly_d - rel.ly))
+    rec = tk.record
+    assert rec is not None
+    assert rec.lx == rel.lx and rec.ly == rel.ly and rec.v_cmd == v and rec.w_cmd == w
+    assert (rec.v_law, rec.w_law) == (cmd.v, cmd.w)
+    assert rec.dist == pytest.approx(math.hypot(off.lx_d - rel.lx, off.ly_d - rel.ly))
 
 
 def test_stale_leader_pose_stops_and_resumes():
@@ -54,7 +57,7 @@ def test_stale_leader_pose_stops_and_resumes():
     old = _pose(0.0, 0.0, 0.0, 0.2, 0.0, stamp=9.4)  # 0.6 s old > stale_after 0.5 s
     tk = core.step(10.0, old, own)
     assert tk.state == LEADER_LOST and (tk.v, tk.w) == (0.0, 0.0)
-    assert tk.record is not None and tk.record[-2:] == (0.0, 0.0)
+    assert tk.record is not None and (tk.record.v_cmd, tk.record.w_cmd) == (0.0, 0.0)
     tk = core.step(10.02, _pose(0.0, 0.0, 0.0, 0.2, 0.0, stamp=10.0), own._replace(stamp=10.0))
     assert tk.state == OK and tk.v != 0.0
 
@@ -96,9 +99,9 @@ def test_latency_compensation_switch():
     a, b = on.step(1.05, lead, own), off.step(1.05, lead, own)
     xl, yl, thl = extrapolate(lead, 1.05)
     xf, yf, thf = extrapolate(own, 1.05)
-    assert a.record[1] == relative_coordinates(xl, yl, thl, xf, yf, thf).lx
-    assert b.record[1] == relative_coordinates(0.0, 0.0, 0.0, -1.0, -1.0, 0.0).lx
-    assert a.record[1] != b.record[1]
+    assert a.record.lx == relative_coordinates(xl, yl, thl, xf, yf, thf).lx
+    assert b.record.lx == relative_coordinates(0.0, 0.0, 0.0, -1.0, -1.0, 0.0).lx
+    assert a.record.lx != b.record.lx
 
 
 def test_rate_limits_apply_relative_to_the_previous_command():
@@ -138,7 +141,7 @@ def test_robot_halt_ignores_later_commands():
 
 def test_pose_message_round_trip_keeps_contract_fields_and_stamp():
     data = messages.encode_pose_stamped(1.25, 1.0, -2.0, 0.5, 0.2, -0.1, 1_700_000_001_250_000_000)
-    d = messages.decode(data)
+    d = orjson.loads(data)
     assert set(messages.POSE_FIELDS) | {"stamp_ns", "v_schema"} == set(d)
     p = messages.decode_pose(data)
     assert p[:6] == (1.25, 1.0, -2.0, 0.5, 0.2, -0.1) and p.stamp == pytest.approx(1_700_000_001.25)
@@ -154,8 +157,8 @@ class _Sink:
     def pose(self, *a):
         pass
 
-    def formation(self, robot, t, rec):
-        self.dist.setdefault(robot, []).append((t, math.hypot(rec.cmd.ex, rec.cmd.ey)))
+    def formation(self, robot, rec):
+        self.dist.setdefault(robot, []).append((rec.t, rec.dist))
 
 
 def _lockstep(sc, rate_hz: float, duration: float, latency: float = 0.0, comp: bool = True):
@@ -164,12 +167,12 @@ def _lockstep(sc, rate_hz: float, duration: float, latency: float = 0.0, comp: b
     and holds the robot's pose at that stamp on its current arc (a pure, known transport delay)."""
     clock = FakeClock(1000.0)
     start, period = clock.now(), 1.0 / rate_hz
-    init = scenario.initial_poses(sc)
+    init = build.initial_poses(sc)
     robots = {n: SimRobotCore(*init[n], t=start) for n in init}
     ctl = {}
     for r in sc.robots:
         if r.leader is None:
-            ctl[r.name] = LeaderCore(scenario.build_motion(r.motion), start)
+            ctl[r.name] = LeaderCore(build.build_motion(r.motion), start)
         else:
             ctl[r.name] = _core(sc, r.name, start, period, comp)
     dist: dict[str, list[tuple[float, float]]] = {}
@@ -192,7 +195,7 @@ def _lockstep(sc, rate_hz: float, duration: float, latency: float = 0.0, comp: b
             else:
                 tk = ctl[name].step(now, seen[r.leader], own)
                 v, w = tk.v, tk.w
-                dist.setdefault(name, []).append((tk.record[0], tk.record[9]))
+                dist.setdefault(name, []).append((tk.record.t, tk.record.dist))
             rb.command(now, v, w)
             seen[name] = delayed(rb)
     return dist

@@ -6,13 +6,14 @@ Li & Xiao (33), (36); Kanayama et al. (1990) eq. 6 on the slot; Desai et al. (20
 from __future__ import annotations
 
 import math
+import typing
 
 import numpy as np
 import pytest
 
-from fleet import control, scenario
-from fleet.batch import NumpyOps
+from fleet import build, control, scenario
 from fleet.offset import desired
+from fleet.ops import NumpyOps, ScalarOps
 
 
 def test_li_xiao_hand_computed_eqs_33_36():
@@ -165,11 +166,9 @@ LAW_OBJECTS = [
 @pytest.mark.parametrize("law", LAW_OBJECTS, ids=lambda x: f"{x.name}-{type(getattr(x, 'beta', x)).__name__}")
 @pytest.mark.parametrize("offset", [(2.0, 0.0, 7 * math.pi / 4, 0.0), (1.5, 0.05, 1.0, 0.2 * math.pi)])
 def test_array_form_equals_scalar_form(law, offset):
-    from fleet.batch import law_arrays
-
     off = desired(*offset)
     lx, ly, eth, vl, wl = _random_inputs(200)
-    v, w, ex, ey, _flag = law_arrays(law, lx, ly, eth, vl, wl, off)
+    v, w, ex, ey, _beta, _f1, _f2, _flag = law.core(NumpyOps, lx, ly, eth, vl, wl, off)
     for i in range(lx.size):
         c = law.command(float(lx[i]), float(ly[i]), float(eth[i]), float(vl[i]), float(wl[i]), off)
         assert v[i] == pytest.approx(c.v, rel=1e-12, abs=1e-12)
@@ -178,7 +177,7 @@ def test_array_form_equals_scalar_form(law, offset):
 
 
 def test_scalar_ops_and_numpy_ops_have_the_same_names():
-    names = {n for n in vars(control.ScalarOps) if not n.startswith("_")}
+    names = {n for n in vars(ScalarOps) if not n.startswith("_")}
     assert names <= set(vars(NumpyOps))
 
 
@@ -201,12 +200,13 @@ robots:
 
 def test_law_is_selected_per_follower_and_paper_law_is_default():
     sc = scenario.parse(BASE % "virtual_tracking")
-    assert isinstance(scenario.build_law(sc.control_of("b")), control.VirtualTracking)
-    law_c = scenario.build_law(sc.control_of("c"))
+    assert isinstance(build.build_law(sc.control_of("b")), control.VirtualTracking)
+    law_c = build.build_law(sc.control_of("c"))
     assert isinstance(law_c, control.DesaiLpsi) and law_c.gains.d == 0.3 and law_c.gains.k_l == 2.0
     assert scenario.ControlCfg().law == "li_xiao"
-    assert isinstance(scenario.build_law(scenario.ControlCfg()), control.LiXiao)
+    assert isinstance(build.build_law(scenario.ControlCfg()), control.LiXiao)
     assert set(control.LAWS) == set(scenario.LAW_NAMES)
+    assert typing.get_args(scenario.LawName) == control.LAW_NAMES  # pydantic's literal is the registry's names
 
 
 def test_with_law_switches_every_follower():

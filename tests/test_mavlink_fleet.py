@@ -26,7 +26,7 @@ import pytest
 import yaml
 from fleetcheck import FLEET, REPO, dist_from_poses, kill_tree, spawn, tail_from_poses, wait_file
 
-from fleet import geo, record, scenario, transport
+from fleet import build, geo, record, scenario, transport
 from fleet.mavproto import GUIDED, HOLD, MANUAL, mavlink
 
 SITL3 = REPO / "configs" / "sitl_rovers3.yaml"
@@ -110,7 +110,7 @@ def run(tmp_path_factory):
     out = tmp / "up"
     res: dict = {"tmp": tmp, "out": out}
     try:
-        for i, (r, (x, y, th)) in enumerate(zip(d["robots"], scenario.initial_poses(sc0).values(), strict=True)):
+        for i, (r, (x, y, th)) in enumerate(zip(d["robots"], build.initial_poses(sc0).values(), strict=True)):
             assert r["name"] == sc0.robots[i].name
             ports[r["name"]] = transport.free_port()
             r["mavlink"]["url"] = f"tcp:127.0.0.1:{ports[r['name']]}"

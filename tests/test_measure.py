@@ -31,8 +31,8 @@ class Keep:
     def pose(self, robot, t, x, y, theta, v, w) -> None:
         self.poses.setdefault(robot, {})[t] = (x, y, theta, v, w)
 
-    def formation(self, robot, t, rec) -> None:
-        self.forms.append((t, rec))
+    def formation(self, robot, rec) -> None:
+        self.forms.append((rec.t, rec))
 
 
 def run(text: str) -> Keep:
@@ -61,34 +61,40 @@ def test_records_keep_true_errors_and_runs_are_deterministic(meas):
         xf, yf, thf, *_ = a.poses["follower"][t]
         rel = relative_coordinates(xl, yl, thl, xf, yf, thf)
         assert (rec.lx, rec.ly) == (rel.lx, rel.ly)
-        assert (rec.cmd.ex, rec.cmd.ey) == (rec.off.lx_d - rel.lx, rec.off.ly_d - rel.ly)
-        assert rec.cmd.e_theta == rel.e_theta
+        assert (rec.ex, rec.ey) == (rec.lx_d - rel.lx, rec.ly_d - rel.ly)
+        assert rec.e_theta == rel.e_theta
 
 
-def test_dropped_messages_are_marked_stale_at_about_the_drop_rate():
-    k = run(BASE + "measurement: {drop: 0.3, seed: 11}\n")
-    stale = sum(rec.state == "stale_pose" for _, rec in k.forms) / len(k.forms)
-    # A record is stale when the leader's or the follower's own message was lost: 1 - 0.7^2 = 0.51.
-    assert stale == pytest.approx(0.51, abs=0.05)
+def test_a_follower_whose_messages_are_lost_too_long_stops_as_in_fleet_up():
+    # The follower process's rule: a zero command once the newest pose it holds is older than stale_after,
+    # stale_pose for its own pose, leader_lost for its leader's.  At 10 ms steps with stale_after 25 ms that
+    # takes three losses in a row: P = 0.3^3 = 0.027 for each message, 1 - (1 - 0.027)^2 = 0.053 for either.
+    k = run(BASE + "fleet: {stale_after: 0.025}\nmeasurement: {drop: 0.3, seed: 11}\n")
+    stale = [rec for _, rec in k.forms if rec.state in ("stale_pose", "leader_lost")]
+    assert len(stale) / len(k.forms) == pytest.approx(1 - (1 - 0.3**3) ** 2, abs=0.02)
+    assert {rec.state for rec in stale} == {"stale_pose", "leader_lost"}
+    assert all(rec.v_cmd == 0.0 and rec.w_cmd == 0.0 for rec in stale)
+    # With the default stale_after (0.5 s) the same losses never stop it: the held pose is extrapolated.
+    assert {rec.state for _, rec in run(BASE + "measurement: {drop: 0.3, seed: 11}\n").forms} == {"ok"}
 
 
 def test_delay_delivers_the_message_published_delay_earlier():
     m = Measurement(["a", "f"], 0.01, delay=0.03)
     for k in range(10):
-        m.publish("a", float(k), 0.0, 0.0, 0.0, 0.0)
+        m.publish("a", 0.01 * k, float(k), 0.0, 0.0, 0.0, 0.0)
         m.set_velocity("a", 0.1 * k, 0.0)
-        m.publish("f", 0.0, float(k), 0.0, 0.0, 0.0)
-        (x, _, _, v, _), fresh = m.receive("f", "a")
-        assert fresh
+        m.publish("f", 0.01 * k, 0.0, float(k), 0.0, 0.0, 0.0)
+        t, x, _, _, v, _, stamp = m.receive("f", "a")
         assert x == max(0, k - 3) and v == pytest.approx(0.1 * max(0, k - 3))
-        (_, y, _, _, _), _ = m.receive("f", "f")
+        assert stamp == t == pytest.approx(0.01 * max(0, k - 3))  # stamped when it was published
+        _, _, y, _, _, _, _ = m.receive("f", "f")
         assert y == max(0, k - 3)
 
 
 def test_noise_has_the_configured_spread():
     m = Measurement(["a", "f"], 0.01, pos_std=0.1, theta_std=0.01, seed=2)
-    m.publish("a", 0.0, 0.0, 0.0, 0.0, 0.0)
-    xs = [m.receive("f", "a")[0][0] for _ in range(4000)]
+    m.publish("a", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    xs = [m.receive("f", "a")[1] for _ in range(4000)]
     mean = sum(xs) / len(xs)
     std = math.sqrt(sum((x - mean) ** 2 for x in xs) / len(xs))
     assert abs(mean) < 0.01 and std == pytest.approx(0.1, rel=0.05)

@@ -23,9 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import orjson
-
-from fleet import transport
+from fleet import messages, transport
 from fleet.clock import Clock, WallClock
 from fleet.scenario import Scenario
 
@@ -77,7 +75,8 @@ class Runtime:
         self.linger = STOP_LINGER_S if cfg.kind != "recorder" else 2 * STOP_LINGER_S
         self.why = ""
         self._ppid = os.getppid() if cfg.exit_with_parent else None
-        self._start = transport.Latest(orjson.loads, cfg.clock.now, self.wake)
+        self._start = transport.Latest(messages.decode_run_start, cfg.clock.now, self.wake)
+        self.bad_run = 0  # malformed run-control messages dropped
         self.t0_cpu = time.process_time()
         self.t0_wall = time.time()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -94,6 +93,11 @@ class Runtime:
         self.wake.set()
 
     def _on_stop(self, sample: Any) -> None:
+        try:
+            messages.decode_run_stop(sample.payload.to_bytes())
+        except messages.MessageError:
+            self.bad_run += 1  # not a stop order: counted, never acted on
+            return
         if not self.run_stopped:
             self.run_stopped = True
             self.stopped_at = time.monotonic()
@@ -123,7 +127,7 @@ class Runtime:
         while self.check():
             v = self._start.value
             if v is not None:
-                return int(v["start_ns"]) * 1e-9
+                return float(v.start)
             self._start.event.wait(0.1)
             self._start.event.clear()
         return None

@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import sys
 
-import orjson
-
 from fleet import messages, transport
 from fleet.agents.common import AgentConfig, Runtime, cli, robot_kinds
+from fleet.build import build_follower
 from fleet.clock import ns
-from fleet.follower import OK, STOPPED, FollowerCore, Tick
-from fleet.scenario import build_law, build_limits, build_offset
+from fleet.follower import OK, STOPPED, Tick
+from fleet.messages import ControllerStatus
 
 EARLY = 0.5  # a new leader pose triggers a tick once this many periods have passed since the last one ...
 FALLBACK = 2.0  # ... and without one, the timer ticks this many periods after the last tick
@@ -37,14 +36,12 @@ def main(cfg: AgentConfig) -> int:
     rcfg = sc.robot(name)
     leader = rcfg.leader
     assert leader is not None and rcfg.offset is not None
-    ctl = sc.control_of(name)
-    law = build_law(ctl)
     rt = Runtime(cfg)
     keys = rt.keys
     period = 1.0 / fc.control_rate_hz
     lead = transport.Latest(messages.decode_pose, clock.now, rt.wake)
     own = transport.Latest(messages.decode_pose, clock.now)
-    lstatus = transport.Latest(orjson.loads, clock.now)
+    lstatus = transport.Latest(messages.decode_status, clock.now)
     alive = transport.AliveWatch(keys)
     need = robot_kinds(sc, leader)
     status_timeout = max(1.0, 3.0 / fc.status_rate_hz)
@@ -65,20 +62,12 @@ def main(cfg: AgentConfig) -> int:
         form_pub = s.declare_publisher(keys.formation(name))
         st_pub = s.declare_publisher(keys.status(name))
         token = s.liveliness().declare_token(keys.alive(name, "follower"))
-        st_pub.put(messages.encode_json({"robot": name, "kind": "follower", "leader": leader, "state": "waiting"}))
+        st_pub.put(messages.encode_status(ControllerStatus(name, "follower", messages.WAITING, leader)))
         start = rt.wait_start()
         try:
             if start is None:
                 return 0
-            core = FollowerCore(
-                law,
-                build_limits(ctl),
-                build_offset(rcfg.offset),
-                start,
-                period,
-                fc.stale_after,
-                fc.latency_compensation,
-            )
+            core = build_follower(sc, name, start, period)
             clock.sleep_until(start)
             last_tick: float | None = None
             last_fresh = True
@@ -87,7 +76,7 @@ def main(cfg: AgentConfig) -> int:
             next_status = start
             rate = 0.0
             dt_avg = 0.0
-            tick = Tick(0.0, 0.0, "waiting", None)
+            tick = Tick(0.0, 0.0, messages.WAITING, None)
             while rt.check():
                 if last_tick is None:
                     deadline = start
@@ -107,16 +96,19 @@ def main(cfg: AgentConfig) -> int:
                 st = lstatus.value
                 upstream_ok = (
                     st is not None
-                    and st.get("state") == OK
+                    and st.state == OK
                     and lstatus.received is not None
                     and now - lstatus.received < status_timeout
                 )
                 lp = lead.value
                 tick = core.step(now, lp, own.value, alive.has(leader, need), upstream_ok)
                 if lp is None and tick.record is None:
-                    tick = tick._replace(state="waiting")
+                    tick = tick._replace(state=messages.WAITING)
                 if rt.run_stopped:
-                    tick = tick._replace(v=0.0, w=0.0, state=STOPPED)
+                    rec = tick.record
+                    if rec is not None:
+                        rec = rec._replace(v_cmd=0.0, w_cmd=0.0, state=STOPPED)
+                    tick = Tick(0.0, 0.0, STOPPED, rec)
                     core.v_prev = core.w_prev = 0.0
                 cmd_pub.put(messages.encode_cmd(tick.v, tick.w, ns(now), ns(lp.stamp) if lp is not None else None))
                 if last_fresh and lp is not None and lead.received is not None:
@@ -124,10 +116,7 @@ def main(cfg: AgentConfig) -> int:
                     hop_in_ms.append((lead.received - lp.stamp) * 1e3)
                     react_ms.append((clock.now() - lead.received) * 1e3)
                 if tick.record is not None:
-                    rec = tick.record
-                    if rt.run_stopped:
-                        rec = (*rec[:-2], 0.0, 0.0)
-                    form_pub.put(messages.encode_formation(rec, leader, law.name, tick.state, tick.note))
+                    form_pub.put(messages.encode_formation(tick.record))
                 # Missed deadline: this process acted more than half a period after its trigger (the new leader
                 # pose, or the timer); an upstream robot's lateness is counted where it happens, not again here.
                 due = max(deadline, lead.received) if last_fresh and lead.received is not None else deadline
@@ -153,11 +142,12 @@ def main(cfg: AgentConfig) -> int:
                     next_status = now + 1.0 / fc.status_rate_hz
                     rec = tick.record
                     st_pub.put(
-                        messages.encode_json(
-                            {"robot": name, "kind": "follower", "leader": leader, "state": state, "t": now - start,
-                             "dist": rec[9] if rec else None, "e_theta": rec[10] if rec else None,
-                             "v": tick.v, "w": tick.w, "rate_hz": rate, "missed": missed, "ticks": ticks,
-                             "stamp_ns": ns(now)}
+                        messages.encode_status(
+                            ControllerStatus(
+                                name, "follower", state, leader, now - start,
+                                rec.dist if rec else None, rec.e_theta if rec else None,
+                                tick.v, tick.w, rate, missed, ticks, now,
+                            )
                         )
                     )  # fmt: skip
             return 0
@@ -165,11 +155,7 @@ def main(cfg: AgentConfig) -> int:
             now = clock.now()
             for _ in range(3):
                 cmd_pub.put(messages.encode_cmd(0.0, 0.0, ns(now)))
-            st_pub.put(
-                messages.encode_json(
-                    {"robot": name, "kind": "follower", "leader": leader, "state": STOPPED, "stamp_ns": ns(now)}
-                )
-            )
+            st_pub.put(messages.encode_status(ControllerStatus(name, "follower", STOPPED, leader, stamp=now)))
             token.undeclare()
             for x in (*subs, *run_subs):
                 x.undeclare()

@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import json
 import sys
 import time
 
 import foxglove
 import orjson
 
-from fleet import messages, transport
+from fleet import record, transport
 from fleet.agents.common import AgentConfig, Runtime, cli
 from fleet.foxglove import SceneState, schemas
 
@@ -40,14 +39,7 @@ def main(cfg: AgentConfig) -> int:
     def on_msg(sample) -> None:  # tiny: queue only
         inbox.append((str(sample.key_expr), sample.payload.to_bytes()))
 
-    json_schemas = {
-        "pose": foxglove.Schema(
-            name="fleet.Pose", encoding="jsonschema", data=json.dumps(messages.POSE_SCHEMA).encode()
-        ),
-        "formation": foxglove.Schema(
-            name="fleet.Formation", encoding="jsonschema", data=json.dumps(messages.FORMATION_SCHEMA).encode()
-        ),
-    }
+    json_schemas = record.json_schemas()
     server = foxglove.start_server(name=f"fleet {sc.name}", host=cfg.host, port=cfg.port)
     print(f"foxglove_live: serving ws://{cfg.host}:{server.port}", flush=True)
     fox = {t: foxglove.Channel(f"/{ns}/{t}", schema=s, message_encoding="protobuf") for t, s in schemas().items()}

@@ -11,9 +11,9 @@ import sys
 
 from fleet import messages, transport
 from fleet.agents.common import AgentConfig, Runtime, cli
+from fleet.build import build_leader
 from fleet.clock import ns
-from fleet.follower import OK, STOPPED, LeaderCore
-from fleet.scenario import build_motion
+from fleet.messages import OK, STOPPED, WAITING, ControllerStatus
 
 
 def main(cfg: AgentConfig) -> int:
@@ -28,12 +28,12 @@ def main(cfg: AgentConfig) -> int:
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
         st_pub = s.declare_publisher(keys.status(name))
         token = s.liveliness().declare_token(keys.alive(name, "leader"))
-        st_pub.put(messages.encode_json({"robot": name, "kind": "leader", "state": "waiting"}))
+        st_pub.put(messages.encode_status(ControllerStatus(name, "leader", WAITING)))
         start = rt.wait_start()
         try:
             if start is None:
                 return 0
-            core = LeaderCore(build_motion(sc.robot(name).motion), start)
+            core = build_leader(sc, name, start)
             k = 0
             next_status = start
             state = ""
@@ -57,11 +57,11 @@ def main(cfg: AgentConfig) -> int:
                 if new_state != state or now >= next_status:
                     state = new_state
                     next_status = now + 1.0 / fc.status_rate_hz
+                    rate = fc.control_rate_hz * ticks / max(ticks + missed, 1)
                     st_pub.put(
-                        messages.encode_json(
-                            {"robot": name, "kind": "leader", "state": state, "t": now - start, "v": v, "w": w,
-                             "rate_hz": fc.control_rate_hz * ticks / max(ticks + missed, 1), "missed": missed,
-                             "stamp_ns": ns(now)}
+                        messages.encode_status(
+                            ControllerStatus(name, "leader", state, "", now - start, None, None, v, w, rate, missed,
+                                             ticks, now)
                         )
                     )  # fmt: skip
             return 0
@@ -69,7 +69,7 @@ def main(cfg: AgentConfig) -> int:
             now = clock.now()
             for _ in range(3):
                 cmd_pub.put(messages.encode_cmd(0.0, 0.0, ns(now)))
-            st_pub.put(messages.encode_json({"robot": name, "kind": "leader", "state": STOPPED, "stamp_ns": ns(now)}))
+            st_pub.put(messages.encode_status(ControllerStatus(name, "leader", STOPPED, stamp=now)))
             token.undeclare()
             for r in run_subs:
                 r.undeclare()

@@ -30,14 +30,12 @@ import sys
 import time
 from typing import Any
 
-import orjson
-
 from fleet import geo, messages, transport
 from fleet.agents.common import AgentConfig, Runtime, cli
+from fleet.build import initial_poses
 from fleet.clock import ns
 from fleet.mavlink_link import CommandRefused, LinkError, LinkEvent, NoHeartbeat, RoverLink, VelocityStreamer
 from fleet.mavproto import GUIDED, HOLD, load_signing_key, mode_name
-from fleet.scenario import initial_poses
 
 log = logging.getLogger("mavlink_bridge")
 RETRY_CONNECT_S = 1.0
@@ -65,7 +63,7 @@ class _Status:
         self.state = ""
         self.text = ""
         self.next = 0.0
-        self.extra: dict[str, Any] = {}  # sent with every status until the state changes
+        self.elapsed_s: float | None = None  # sent with every status until the state changes
 
     def set(
         self,
@@ -73,25 +71,28 @@ class _Status:
         text: str = "",
         link: RoverLink | None = None,
         warn: bool = False,
-        extra: dict[str, Any] | None = None,
+        elapsed_s: float | None = None,
     ) -> None:
         changed = state != self.state or text != self.text
         if changed:
             (log.warning if warn else log.info)("%s: %s%s", self.name, state, f": {text}" if text else "")
         if state != self.state:
-            self.extra = {}
-        if extra:
-            self.extra.update(extra)
+            self.elapsed_s = None
+        if elapsed_s is not None:
+            self.elapsed_s = elapsed_s
         self.state, self.text = state, text
         if changed or time.monotonic() >= self.next:
             self.next = time.monotonic() + self.period
-            d: dict[str, Any] = {"robot": self.name, "kind": "mavlink_bridge", "state": state, "text": text}
-            d.update(self.extra)
-            d["url"] = self.url
+            mode = armed = None
             if link is not None and link.mode is not None:
-                d["mode"], d["armed"] = mode_name(link.mode), link.armed
-            d["stamp_ns"] = time.time_ns()
-            self.pub.put(messages.encode_json(d))
+                mode, armed = mode_name(link.mode), link.armed
+            self.pub.put(
+                messages.encode_robot_status(
+                    messages.RobotStatus(
+                        self.name, "mavlink_bridge", state, text, self.url, mode, armed, self.elapsed_s, time.time()
+                    )
+                )
+            )
 
 
 def _connect(make_link: Any, timeout_s: float, rt: Runtime, status: _Status) -> RoverLink:
@@ -162,7 +163,9 @@ def main(cfg: AgentConfig) -> int:
     def mono_to_wall(t_mono: float) -> float:
         return t_mono + (clock.now() - time.monotonic())
 
-    stats: dict[str, Any] = {"published": 0, "targets_sent": 0, "timed_out": 0, "resumed": 0, "takeovers": 0}
+    stats: dict[str, Any] = {
+        "published": 0, "targets_sent": 0, "timed_out": 0, "resumed": 0, "takeovers": 0, "bad_cmd": 0,
+    }  # fmt: skip
     latencies_ms: list[float] = []
     with transport.open_session(cfg.conf, f"for mavlink_bridge {name}") as s:
         run_subs = rt.subscribe_run(s)
@@ -186,8 +189,8 @@ def main(cfg: AgentConfig) -> int:
                 # engage() says "waiting for the autopilot (12 s): <reason>"; the status keeps the reason as its
                 # text and the seconds apart, so a display can show each new reason once.
                 head, sep, reason = text.partition("): ")
-                waited = {"elapsed_s": round(time.monotonic() - t_arm, 1)}
-                status.set("arming", reason if sep and head.startswith("waiting") else text, link, extra=waited)
+                waited = round(time.monotonic() - t_arm, 1)
+                status.set("arming", reason if sep and head.startswith("waiting") else text, link, elapsed_s=waited)
                 if not rt.check():
                     raise _Leave
 
@@ -221,13 +224,14 @@ def main(cfg: AgentConfig) -> int:
                 while inbox:
                     recv, data = inbox.popleft()
                     try:
-                        d = orjson.loads(data)
-                        cmd = clip_command(float(d["v"]), float(d["w"]), v_max, w_max)
-                    except (ValueError, KeyError, TypeError):
+                        msg = messages.decode_cmd(data)
+                    except messages.MessageError:
+                        stats["bad_cmd"] += 1  # counted and dropped, never acted on
                         continue
-                    src = d.get("src_stamp_ns")
+                    cmd = clip_command(msg.v, msg.w, v_max, w_max)
+                    src = msg.src_stamp
                     if src is not None and src != last_src:
-                        latencies_ms.append((recv - int(src) * 1e-9) * 1e3)
+                        latencies_ms.append((recv - src) * 1e3)
                         last_src = src
                 while events:
                     ev = events.popleft()

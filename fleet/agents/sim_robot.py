@@ -14,13 +14,11 @@ from __future__ import annotations
 import collections
 import sys
 
-import orjson
-
 from fleet import messages, transport
 from fleet.agents.common import AgentConfig, Runtime, cli
+from fleet.build import initial_poses
 from fleet.clock import ns
 from fleet.robot import SimRobotCore
-from fleet.scenario import initial_poses
 
 
 def main(cfg: AgentConfig) -> int:
@@ -39,6 +37,7 @@ def main(cfg: AgentConfig) -> int:
     latencies_ms: list[float] = []
     last_src = None
     published = 0
+    bad = 0  # malformed commands dropped
     with transport.open_session(cfg.conf, f"for sim_robot {name}") as s:
         run_subs = rt.subscribe_run(s)
         sub = s.declare_subscriber(keys.cmd_vel(name), on_cmd)
@@ -66,15 +65,15 @@ def main(cfg: AgentConfig) -> int:
                 while inbox:
                     recv, data = inbox.popleft()
                     try:
-                        d = orjson.loads(data)
-                        v, w = float(d["v"]), float(d["w"])
-                    except (ValueError, KeyError, TypeError):
+                        cmd = messages.decode_cmd(data)
+                    except messages.MessageError:
+                        bad += 1  # counted and dropped, never acted on
                         continue
-                    core.command(recv, v, w)
+                    core.command(recv, cmd.v, cmd.w)
                     got = True
-                    src = d.get("src_stamp_ns")
+                    src = cmd.src_stamp
                     if src is not None and src != last_src:  # the first answer to each leader pose
-                        latencies_ms.append((recv - int(src) * 1e-9) * 1e3)
+                        latencies_ms.append((recv - src) * 1e3)
                         last_src = src
                 if rt.run_stopped and not core.halted:
                     core.halt(now)
@@ -101,6 +100,7 @@ def main(cfg: AgentConfig) -> int:
                     "published": published,
                     "timed_out": core.timed_out if core else 0,
                     "latency_ms": latencies_ms,
+                    "bad_cmd": bad,
                     "why": rt.why,
                 }
             )
