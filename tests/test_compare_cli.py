@@ -63,7 +63,7 @@ def test_compare_behind_circle_agrees_with_recorded_poses(tmp_path, capsys):
         for key in ("tail_err", "rms_err", "conv_time", "peak_v", "peak_w", "chatter", "min_dist", "flags"):
             assert key in m
     lt = res["laws"]
-    # The case PAPER_NOTES flags: the paper's law drifts off a slot behind a turning leader; the tracking law holds it.
+    # The case docs/paper.md flags: the paper's law drifts off a slot behind a turning leader; the tracking law holds it.
     assert lt["li_xiao"]["followers"]["follower"]["tail_err"] > 0.5
     assert lt["virtual_tracking"]["followers"]["follower"]["tail_err"] < 0.01
 
@@ -171,7 +171,7 @@ def test_sweep_writes_summary_and_its_worst_case_replays_in_fleet_sim(tmp_path, 
 
 
 def test_sweep_of_the_paper_law_finds_the_drift(tmp_path):
-    # behind_circle's slot: the paper's law does not converge from most starts (PAPER_NOTES), the tracking law does.
+    # behind_circle's slot: the paper's law does not converge from most starts (docs/paper.md), the tracking law does.
     path = ROOT / "configs/compare/behind_circle.yaml"
     sc = scenario.load(path).model_copy(update={"step": 0.02, "duration": 40.0})
     ic = batch.sample_initial(sc, 200, scenario.SweepCfg(lx=(-3, 3), ly=(-3, 3), e_theta=(-1, 1), seed=1))

@@ -67,7 +67,7 @@ def test_gains_enforce_k1_positive_and_k2_gt_k3_gt_0(k):
 
 
 def test_f1_f2_use_the_corrected_derivative():
-    """(19), (20) with l^d phi^d' (PAPER_NOTES), i.e. f1 = l_x^d' - w_L l_y^d + v_L, f2 = l_y^d' + w_L l_x^d."""
+    """(19), (20) with l^d phi^d' (docs/paper.md), i.e. f1 = l_x^d' - w_L l_y^d + v_L, f2 = l_y^d' + w_L l_x^d."""
     l, ldot, phi, phidot, vl, wl = 2.0, 0.1, 0.3, 0.5, 0.2, 0.3
     f1, f2 = f1_f2(desired(l, ldot, phi, phidot), vl, wl)
     assert f1 == pytest.approx(ldot * math.cos(phi) - l * phidot * math.sin(phi) - wl * l * math.sin(phi) + vl)

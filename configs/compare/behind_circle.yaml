@@ -1,4 +1,4 @@
-# The case PAPER_NOTES flags: a follower directly behind (phi^d = pi, l^d = 1.5 m) a leader
+# The case docs/paper.md flags: a follower directly behind (phi^d = pi, l^d = 1.5 m) a leader
 # that drives a circle (v = 0.2 m/s, w = 0.05 rad/s, radius 4 m).  With e_theta = 0 the
 # paper's law leaves e_y' = -w_L e_x + f2 uncorrected, so its follower drifts off the slot.
 # Run every law on it: `fleet compare configs/compare/behind_circle.yaml --out runs/bc`.
