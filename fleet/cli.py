@@ -50,15 +50,21 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def run_sim(scenario_path: str, out: Path, duration: float | None = None, figures: bool = True, quiet: bool = False):
-    """Run ``fleet sim``: returns (SimResult, list of report.Metrics)."""
+    """Run ``fleet sim``: returns (SimResult, list of report.Metrics).
+
+    Metrics and figures come from the records kept in memory beside the file (the same values:
+    a test reads the file back), since reading the MCAP back costs more than simulating."""
     from fleet import record, report, sim
+    from fleet.record_memory import MemorySink, Tee
 
     sc = _load(scenario_path)
     out.mkdir(parents=True, exist_ok=True)
     mcap_path = out / "run.mcap"
-    with record.McapWriter(mcap_path, metadata=record.sim_metadata("fleet sim", sc, scenario_path, duration)) as w:
-        res = sim.Simulator(sc).run(duration=duration, sink=record.SimSink(w))
-    rec = record.read(mcap_path)
+    meta = record.sim_metadata("fleet sim", sc, scenario_path, duration)
+    mem = MemorySink(str(mcap_path), meta)
+    with record.McapWriter(mcap_path, metadata=meta) as w:
+        res = sim.Simulator(sc).run(duration=duration, sink=Tee(record.SimSink(w), mem))
+    rec = mem.recording()
     ms = report.metrics(rec)
     if figures:
         report.plot(rec, out)

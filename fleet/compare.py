@@ -29,6 +29,7 @@ import numpy as np
 from fleet import report
 from fleet.build import build_offset
 from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
+from fleet.record_memory import MemorySink, Tee
 from fleet.scenario import LAW_NAMES, Scenario, ScenarioError, SweepCfg, load, with_law
 
 # Increments of w below this [rad/s] are rounding noise on a settled command, not chattering.
@@ -157,9 +158,10 @@ def run_compare(
         d.mkdir(parents=True, exist_ok=True)
         path = d / "run.mcap"
         meta = record.sim_metadata("fleet compare", sc, scenario_path, duration, law=law)
+        mem = MemorySink(str(path), meta)  # the file's values, without reading it back
         with record.McapWriter(path, metadata=meta) as w:
-            sim.Simulator(sc).run(duration=duration, sink=record.SimSink(w))
-        rec = record.read(path)
+            sim.Simulator(sc).run(duration=duration, sink=Tee(record.SimSink(w), mem))
+        rec = mem.recording()
         fm, overall = run_metrics(rec, sc)
         result["laws"][law] = {"recording": f"{law}/run.mcap", "min_inter_robot_dist": overall, "followers": fm}
         recs[law] = rec
