@@ -241,7 +241,6 @@ class Display:
 
 def cmd_up(args: argparse.Namespace) -> int:
     from fleet import scenario
-    from fleet.table import print_table
 
     sc = scenario.load(args.scenario)
     if args.duration is not None and not args.duration > 0:
@@ -312,7 +311,9 @@ def cmd_up(args: argparse.Namespace) -> int:
             with open(log, "wb") as lf:
                 proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=lf, stderr=lf, start_new_session=True)
             agents.append(Agent(name, kind, proc, log))
-        return _run(args, sc, duration, out, keys, conf, agents, expected, stop, why, tty, print_table)
+        timeout = args.startup_timeout if args.startup_timeout is not None else startup_timeout(sc)
+        run = _Fleet(sc, duration, out, keys, conf, agents, expected, stop, why, tty, args.listen, timeout)
+        return _run(run, recorder=not args.no_recorder)
     except transport.TransportError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -324,8 +325,30 @@ def cmd_up(args: argparse.Namespace) -> int:
             signal.signal(s, h)
 
 
-def _run(args, sc, duration, out, keys, conf, agents, expected, stop, why, tty, print_table) -> int:
+@dataclass
+class _Fleet:
+    """A fleet `cmd_up` has started: what `_run` waits for, drives and stops."""
+
+    sc: Any  # the validated Scenario
+    duration: float  # [s]
+    out: Path
+    keys: transport.Keys
+    conf: Any  # our own Zenoh config (the embedded router)
+    agents: list[Agent]  # started here
+    expected: list[tuple[str, str]]  # (robot or _run, kind): every token to wait for, here or elsewhere
+    stop: threading.Event  # set by SIGINT/SIGTERM
+    why: dict[str, str]  # {"signal": name of the signal that set ``stop``}
+    tty: bool  # a live table, or plain lines
+    listen: list[str] | None  # the router's endpoints as given (for the start line)
+    startup_timeout: float  # [s]
+
+
+def _run(f: _Fleet, recorder: bool) -> int:
     from fleet import record, report
+    from fleet.table import print_table
+
+    sc, duration, out, keys, conf, agents = f.sc, f.duration, f.out, f.keys, f.conf, f.agents
+    expected, stop, why, tty = f.expected, f.stop, f.why, f.tty
 
     followers = [(r.name, r.leader) for r in sc.robots if r.leader is not None]
     with transport.open_session(conf, "for fleet up") as s:
@@ -342,7 +365,7 @@ def _run(args, sc, duration, out, keys, conf, agents, expected, stop, why, tty, 
         try:
             # ---- wait until everyone is up (rovers: connected, GUIDED and armed)
             t_open = time.time()
-            timeout = args.startup_timeout if args.startup_timeout is not None else startup_timeout(sc)
+            timeout = f.startup_timeout
             while True:
                 while robot_status.lines:
                     print(f"fleet up: {robot_status.lines.popleft()}", flush=True)
@@ -375,7 +398,7 @@ def _run(args, sc, duration, out, keys, conf, agents, expected, stop, why, tty, 
             start_msg = messages.encode_run_start(ns(start), duration)
             start_pub.put(start_msg)
             print(
-                f"fleet up: {len(agents)} agents up (router {' '.join(args.listen or ['loopback'])}); "
+                f"fleet up: {len(agents)} agents up (router {' '.join(f.listen or ['loopback'])}); "
                 f"running {sc.name!r} for {duration:g} s; Ctrl-C stops",
                 flush=True,
             )
@@ -424,7 +447,7 @@ def _run(args, sc, duration, out, keys, conf, agents, expected, stop, why, tty, 
             print_table(headers, rows, title=f"{sc.name} (fleet up)")
         cut = " (cut short)" if rec.truncated else ""
         print(f"wrote {mcap}{cut}: poses of {len(rec.poses)} robots, formation records of {len(rec.formations)}")
-    elif not args.no_recorder:
+    elif recorder:
         problems.append(f"no recording at {mcap}")
     for p in problems:
         print(f"error: {p}", file=sys.stderr)
