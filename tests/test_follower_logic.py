@@ -229,3 +229,171 @@ def test_fleet_section_defaults_and_errors():
         scenario.parse("robots: [{name: a}]\nfleet: {rate: 5}\n")
     with pytest.raises(scenario.ScenarioError, match=r"fleet.namespace"):
         scenario.parse("robots: [{name: a}]\nfleet: {namespace: 'a b'}\n")
+
+
+# --------------------------------------------------------------------------- the agents' exit, and the follower's helpers
+
+
+def test_exit_steps_run_in_the_fixed_order_whatever_the_registration_order():
+    from fleet.agents.common import ExitStep, ExitSteps
+
+    done: list[str] = []
+    ex = ExitSteps()
+    ex.add(ExitStep.STATS, lambda: done.append("stats"))
+    ex.add(ExitStep.UNDECLARE, lambda: done.append("run subscribers"))
+    ex.add(ExitStep.UNDECLARE, lambda: done.append("subscriber"))
+    ex.add(ExitStep.CLOSE, lambda: done.append("close"))
+    ex.add(ExitStep.UNDECLARE, lambda: done.append("token"))
+    ex.add(ExitStep.FINAL_STATUS, lambda: done.append("status"))
+    ex.add(ExitStep.STOP_ROBOT, lambda: done.append("zero commands"))
+    ex.run()
+    assert done == ["zero commands", "status", "token", "subscriber", "run subscribers", "close", "stats"]
+    ex.run()  # each step runs once
+    assert len(done) == 7
+
+
+def test_exit_steps_all_run_when_one_fails_and_the_first_error_is_raised():
+    from fleet.agents.common import ExitStep, ExitSteps
+
+    done: list[str] = []
+    ex = ExitSteps()
+
+    def fail(what: str) -> None:
+        done.append(what)
+        raise RuntimeError(what)
+
+    ex.add(ExitStep.STOP_ROBOT, lambda: fail("stop"))
+    ex.add(ExitStep.FINAL_STATUS, lambda: fail("status"))
+    ex.add(ExitStep.STATS, lambda: done.append("stats"))
+    with pytest.raises(RuntimeError, match="stop"):
+        ex.run()
+    assert done == ["stop", "status", "stats"]
+
+
+class _FakeSession:
+    def __init__(self, log: list[str]) -> None:
+        self.log = log
+        self.open = True
+
+    def declare_subscriber(self, key, handler):
+        log, s = self.log, self
+
+        class Sub:
+            def undeclare(self) -> None:
+                log.append(f"undeclare {key} (session {'open' if s.open else 'closed'})")
+
+        return Sub()
+
+
+@pytest.fixture
+def runtime_factory(monkeypatch):
+    """Runtime on a fake Zenoh session; the signal handlers and switch interval it sets are restored after."""
+    import contextlib
+    import faulthandler
+    import signal
+    import sys
+
+    from fleet import transport
+    from fleet.agents import common
+
+    log: list[str] = []
+    fail_open = []
+
+    @contextlib.contextmanager
+    def open_session(conf, what):
+        if fail_open:
+            raise transport.TransportError("cannot open the Zenoh session")
+        s = _FakeSession(log)
+        try:
+            yield s
+        finally:
+            s.open = False
+            log.append("session closed")
+
+    monkeypatch.setattr(transport, "open_session", open_session)
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    interval = sys.getswitchinterval()
+
+    def make() -> common.Runtime:
+        cfg = common.AgentConfig("follower", CHAIN5, "chain5.yaml", "f1", conf=None, clock=FakeClock())
+        return common.Runtime(cfg)
+
+    yield make, log, fail_open
+    for sig, h in saved.items():
+        signal.signal(sig, h)
+    sys.setswitchinterval(interval)
+    faulthandler.unregister(signal.SIGUSR1)
+
+
+def test_runtime_session_runs_the_exit_inside_the_session_on_an_error(runtime_factory):
+    from fleet.agents.common import ExitStep
+
+    make, log, _ = runtime_factory
+    rt = make()
+    with pytest.raises(ZeroDivisionError), rt.session("for a test") as s:
+        rt.on_exit(ExitStep.STOP_ROBOT, lambda: log.append(f"zero commands (session {'open' if s.open else 'closed'})"))
+        rt.undeclare_at_exit(s.declare_subscriber("fleet/f0/pose", None))
+        _ = 1 / 0
+    assert log == [
+        "zero commands (session open)",
+        "undeclare fleet/f0/pose (session open)",
+        "undeclare fleet/_run/stop (session open)",
+        "undeclare fleet/_run/start (session open)",
+        "session closed",
+    ]
+
+
+def test_runtime_session_that_cannot_open_still_runs_what_was_registered(runtime_factory):
+    from fleet import transport
+    from fleet.agents.common import ExitStep
+
+    make, log, fail_open = runtime_factory
+    fail_open.append(True)
+    rt = make()
+    rt.on_exit(ExitStep.CLOSE, lambda: log.append("server stopped"))
+    with pytest.raises(transport.TransportError), rt.session("for a test"):
+        pass
+    assert log == ["server stopped"]
+
+
+def test_zero_commands_are_sent_three_times():
+    from fleet.agents.common import ZERO_COMMANDS, zero_commands
+
+    sent: list[bytes] = []
+
+    class Pub:
+        def put(self, data: bytes) -> None:
+            sent.append(data)
+
+    zero_commands(Pub(), FakeClock(5.0))
+    assert len(sent) == ZERO_COMMANDS == 3
+    assert all(messages.decode_cmd(d)[:2] == (0.0, 0.0) for d in sent)
+
+
+def test_the_follower_status_carries_the_tick_and_the_schedules_figures():
+    from fleet.agents.follower import status
+    from fleet.schedule import FollowerSchedule
+
+    core = _core(start=100.0)
+    tk = core.step(101.0, _pose(0, 0, 0, 0.2, 0, 101.0), _pose(-1, -1, 0, 0.2, 0, 101.0))
+    sched = FollowerSchedule(100.0, 0.02)
+    sched.on_tick(101.0, 101.0, True, 101.0, True)
+    st = messages.decode_status(messages.encode_status(status("f1", "leader", 100.0, 101.0, tk, sched)))
+    assert (st.robot, st.kind, st.state, st.leader) == ("f1", "follower", OK, "leader")
+    assert st.t == pytest.approx(1.0) and st.dist == pytest.approx(tk.record.dist)
+    assert (st.v, st.w, st.missed, st.ticks) == (tk.v, tk.w, 0, 1)
+    assert st.stamp == pytest.approx(101.0)
+
+
+def test_the_stop_order_zeroes_the_command_and_keeps_the_record_as_stopped():
+    from fleet.agents.follower import stopped
+    from fleet.follower import STOPPED
+
+    core = _core()
+    tk = core.step(5.0, _pose(0, 0, 0, 0.2, 0, 5.0), _pose(-1, -1, 0, 0.2, 0, 5.0))
+    assert tk.v != 0.0
+    st = stopped(tk, core)
+    assert (st.v, st.w, st.state) == (0.0, 0.0, STOPPED)
+    assert st.record is not None and (st.record.v_cmd, st.record.w_cmd, st.record.state) == (0.0, 0.0, STOPPED)
+    assert st.record.dist == tk.record.dist
+    assert (core.v_prev, core.w_prev) == (0.0, 0.0)

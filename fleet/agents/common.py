@@ -1,16 +1,24 @@
-"""What every agent process shares: its validated configuration, signals, the run's start and stop.
+"""What every agent process shares: its validated configuration, signals, the run's start and stop, its exit.
 
 An agent is ``main(cfg: AgentConfig) -> int``: it opens one Zenoh session
-(``with transport.open_session(...)``), declares its publishers and subscribers,
-then its liveliness token (so a token means "ready"), waits for the run's start
-epoch, and loops until SIGINT/SIGTERM or the death of the `fleet up` that started
-it (``--exit-with-parent``); an agent started by hand also leaves by itself a
-second after the run's stop order.  Its ``finally:`` leaves the robot stopped.
+(``with rt.session(...) as s:``, subscribed to the run's start and stop), declares its
+publishers and subscribers, then its liveliness token (``rt.declare_token``, so a token
+means "ready"), waits for the run's start epoch, and loops until SIGINT/SIGTERM or the
+death of the `fleet up` that started it (``--exit-with-parent``); an agent started by
+hand also leaves by itself a second after the run's stop order.
+
+An agent registers what its exit does as it declares things (``rt.on_exit``,
+``rt.undeclare_at_exit``, ``rt.stats_at_exit``); leaving the session however it
+happens (return, exception, signal) runs it, while the session is still open, in one
+order for every agent (``ExitStep``): stop the robot (zero commands), final status,
+undeclare the token and subscribers, close files and servers, write the stats.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import enum
 import faulthandler
 import json
 import os
@@ -19,18 +27,23 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, TypeVar
 
 from fleet import messages, transport
-from fleet.clock import Clock, WallClock
+from fleet.clock import Clock, WallClock, ns
 from fleet.scenario import Scenario
 
 KINDS = ("sim_robot", "mavlink_bridge", "leader", "follower", "recorder", "foxglove_live")
 ROBOT_KIND = {"sim": "sim_robot", "mavlink": "mavlink_bridge"}  # backend -> the agent kind that moves the robot
 GIL_SWITCH_S = 0.0005
 STOP_LINGER_S = 1.0  # a hand-started agent exits this long after the run's stop order (the recorder twice as long)
+
+
+RUN_KINDS = ("recorder", "foxglove_live")  # agents of the run, not of one robot: their token is under ``_run``
+ZERO_COMMANDS = 3  # zero-velocity commands sent at exit: one lost sample must not leave a robot driving
 
 
 @dataclass
@@ -62,8 +75,58 @@ def robot_kinds(sc: Scenario, robot: str) -> tuple[str, str]:
     return ROBOT_KIND[sc.backend_of(robot)], controller_kind(sc, robot)
 
 
+class ExitStep(enum.IntEnum):
+    """The order of an agent's exit; within a step, the last registered runs first (as an ExitStack)."""
+
+    STOP_ROBOT = 0  # zero commands, halt: first, so nothing after it can leave the robot driving
+    FINAL_STATUS = 1  # the last status or pose, saying the robot stopped
+    UNDECLARE = 2  # the liveliness token (declared last, so undeclared first), then the subscribers
+    CLOSE = 3  # finish what the subscribers fed (files), stop servers and links
+    STATS = 4  # the agent's figures, once nothing more can change them
+
+
+class _Undeclarable(Protocol):
+    def undeclare(self) -> object: ...
+
+
+U = TypeVar("U", bound=_Undeclarable)
+
+
+class ExitSteps:
+    """What an agent does on its way out, run in ``ExitStep`` order whatever the order it was registered in.
+
+    ``run`` runs every step even when one raises (a failed status put must not skip the undeclares, nor a
+    failed stop the rest), then raises the first error; it runs each step once, so a second ``run`` is a no-op."""
+
+    def __init__(self) -> None:
+        self._steps: list[tuple[ExitStep, int, Callable[[], object]]] = []
+
+    def add(self, step: ExitStep, fn: Callable[[], object]) -> None:
+        self._steps.append((step, len(self._steps), fn))
+
+    def run(self) -> None:
+        steps = sorted(self._steps, key=lambda s: (s[0], -s[1]))
+        self._steps.clear()
+        first: BaseException | None = None
+        for _, _, fn in steps:
+            try:
+                fn()
+            except Exception as e:
+                first = first or e
+        if first is not None:
+            raise first
+
+
+def zero_commands(pub: Any, clock: Clock) -> None:
+    """Command zero velocity on ``pub`` (a ``cmd_vel`` publisher), ``ZERO_COMMANDS`` times."""
+    data = messages.encode_cmd(0.0, 0.0, ns(clock.now()))
+    for _ in range(ZERO_COMMANDS):
+        pub.put(data)
+
+
 class Runtime:
-    """Signals, parent watch, start/stop messages; ``wake`` is set by anything that should end a wait."""
+    """Signals, parent watch, start/stop messages, the exit steps; ``wake`` is set by anything that should end a
+    wait."""
 
     def __init__(self, cfg: AgentConfig, wake: threading.Event | None = None) -> None:
         self.cfg = cfg
@@ -77,6 +140,7 @@ class Runtime:
         self._ppid = os.getppid() if cfg.exit_with_parent else None
         self._start = transport.Latest(messages.decode_run_start, cfg.clock.now, self.wake)
         self.bad_run = 0  # malformed run-control messages dropped
+        self.exit = ExitSteps()
         self.t0_cpu = time.process_time()
         self.t0_wall = time.time()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -108,6 +172,43 @@ class Runtime:
             session.declare_subscriber(self.keys.start, self._start),
             session.declare_subscriber(self.keys.stop, self._on_stop),
         ]
+
+    @contextlib.contextmanager
+    def session(self, what: str) -> Iterator[Any]:
+        """The agent's one Zenoh session, subscribed to the run's start and stop (``what``: for the error message).
+
+        Leaving it, however that happens, runs the exit steps before the session closes, so the zero commands
+        and the final status still go out; they also run when the session cannot open (a server registered
+        before it is still stopped, the stats still written)."""
+        try:
+            with transport.open_session(self.cfg.conf, what) as s:
+                try:
+                    for sub in self.subscribe_run(s):
+                        self.undeclare_at_exit(sub)
+                    yield s
+                finally:
+                    self.exit.run()
+        finally:
+            self.exit.run()  # a no-op unless the session never opened
+
+    def on_exit(self, step: ExitStep, fn: Callable[[], object]) -> None:
+        """Run ``fn`` at exit, in ``step``'s place of the exit order."""
+        self.exit.add(step, fn)
+
+    def undeclare_at_exit(self, x: U) -> U:
+        """Undeclare ``x`` (a subscriber, a token) at exit; returns ``x``."""
+        self.exit.add(ExitStep.UNDECLARE, x.undeclare)
+        return x
+
+    def declare_token(self, session: Any) -> Any:
+        """This agent's liveliness token (``<ns>/<robot or _run>/alive/<kind>``), undeclared at exit.  Declare it
+        once everything else is declared: a token means "ready"."""
+        robot = transport.RUN if self.cfg.kind in RUN_KINDS else self.cfg.name
+        return self.undeclare_at_exit(session.liveliness().declare_token(self.keys.alive(robot, self.cfg.kind)))
+
+    def stats_at_exit(self, figures: Callable[[], dict[str, Any]]) -> None:
+        """Write ``figures()`` and why the agent left as its stats (``--stats``), last of the exit."""
+        self.exit.add(ExitStep.STATS, lambda: self.write_stats({**figures(), "why": self.why}))
 
     def check(self) -> bool:
         """False once the agent should leave (signal, or the parent `fleet up` died)."""

@@ -22,8 +22,8 @@ import time
 import foxglove
 import orjson
 
-from fleet import record, transport
-from fleet.agents.common import AgentConfig, Runtime, cli
+from fleet import record
+from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli
 from fleet.foxglove import SceneState, schemas
 
 SCENE_S = 0.1
@@ -46,44 +46,35 @@ def main(cfg: AgentConfig) -> int:
     chans: dict[str, foxglove.Channel] = {}
     scene = SceneState()
     sent = 0
-    try:
-        with transport.open_session(cfg.conf, "for the Foxglove live view") as s:
-            run_subs = rt.subscribe_run(s)
-            subs = [s.declare_subscriber(keys.all_pose, on_msg), s.declare_subscriber(keys.all_formation, on_msg)]
-            token = s.liveliness().declare_token(keys.alive(transport.RUN, "foxglove_live"))
-            try:
-                next_scene = time.monotonic()
-                while rt.check():
-                    rt.wake.wait(0.02)
-                    rt.wake.clear()
-                    while inbox:
-                        key, data = inbox.popleft()
-                        robot, kind = keys.split(key)
-                        ch = chans.get(key)
-                        if ch is None:
-                            ch = chans[key] = foxglove.Channel(
-                                f"/{key}", schema=json_schemas[kind], message_encoding="json"
-                            )
-                        ch.log(data)
-                        with contextlib.suppress(ValueError, KeyError, TypeError):
-                            d = orjson.loads(data)
-                            scene.pose(robot, d) if kind == "pose" else scene.formation(robot, d)
-                    if time.monotonic() >= next_scene:
-                        t_ns = time.time_ns()
-                        built = scene.build(t_ns)
-                        if built is not None:
-                            fox["scene"].log(built[0], log_time=t_ns)
-                            fox["tf"].log(built[1], log_time=t_ns)
-                            sent += 1
-                        next_scene += SCENE_S
-                return 0
-            finally:
-                for x in (*subs, *run_subs):
-                    x.undeclare()
-                token.undeclare()
-    finally:
-        server.stop()
-        rt.write_stats({"scenes_sent": sent, "port": server.port, "why": rt.why})
+    rt.on_exit(ExitStep.CLOSE, server.stop)
+    rt.stats_at_exit(lambda: {"scenes_sent": sent, "port": server.port})
+    with rt.session("for the Foxglove live view") as s:
+        rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, on_msg))
+        rt.undeclare_at_exit(s.declare_subscriber(keys.all_formation, on_msg))
+        rt.declare_token(s)
+        next_scene = time.monotonic()
+        while rt.check():
+            rt.wake.wait(0.02)
+            rt.wake.clear()
+            while inbox:
+                key, data = inbox.popleft()
+                robot, kind = keys.split(key)
+                ch = chans.get(key)
+                if ch is None:
+                    ch = chans[key] = foxglove.Channel(f"/{key}", schema=json_schemas[kind], message_encoding="json")
+                ch.log(data)
+                with contextlib.suppress(ValueError, KeyError, TypeError):
+                    d = orjson.loads(data)
+                    scene.pose(robot, d) if kind == "pose" else scene.formation(robot, d)
+            if time.monotonic() >= next_scene:
+                t_ns = time.time_ns()
+                built = scene.build(t_ns)
+                if built is not None:
+                    fox["scene"].log(built[0], log_time=t_ns)
+                    fox["tf"].log(built[1], log_time=t_ns)
+                    sent += 1
+                next_scene += SCENE_S
+        return 0
 
 
 if __name__ == "__main__":

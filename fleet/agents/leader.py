@@ -1,19 +1,21 @@
 """leader: drives a root robot along the scenario's motion at ``fleet.control_rate_hz``.
 
-Publishes ``cmd_vel`` = motion(t) with ``t`` = seconds since the run's start, and a
-status (``ok``; ``stopped`` after the run's stop order).  At exit it commands zero.
+Publishes ``cmd_vel`` = motion(t) with ``t`` = seconds since the run's start, on the grid
+``start + k * period`` (``fleet.schedule.FixedRate``: a late tick skips the slots it
+overran and counts them as missed), and a status (``ok``; ``stopped`` after the run's
+stop order).  At exit (``Runtime.session``) it commands zero, then says ``stopped``.
 """
 
 from __future__ import annotations
 
-import math
 import sys
 
-from fleet import messages, transport
-from fleet.agents.common import AgentConfig, Runtime, cli
+from fleet import messages
+from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli, zero_commands
 from fleet.build import build_leader
 from fleet.clock import ns
 from fleet.messages import OK, STOPPED, WAITING, ControllerStatus
+from fleet.schedule import FixedRate, StatusEvery
 
 
 def main(cfg: AgentConfig) -> int:
@@ -22,58 +24,40 @@ def main(cfg: AgentConfig) -> int:
     rt = Runtime(cfg)
     keys = rt.keys
     period = 1.0 / fc.control_rate_hz
-    ticks = missed = 0
-    with transport.open_session(cfg.conf, f"for leader {name}") as s:
-        run_subs = rt.subscribe_run(s)
+    grid = FixedRate(0.0, period)  # replaced at the run's start; the stats read whichever is current
+    with rt.session(f"for leader {name}") as s:
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
         st_pub = s.declare_publisher(keys.status(name))
-        token = s.liveliness().declare_token(keys.alive(name, "leader"))
+        rt.on_exit(ExitStep.STOP_ROBOT, lambda: zero_commands(cmd_pub, clock))
+        rt.on_exit(
+            ExitStep.FINAL_STATUS,
+            lambda: st_pub.put(messages.encode_status(ControllerStatus(name, "leader", STOPPED, stamp=clock.now()))),
+        )
+        rt.stats_at_exit(lambda: {"ticks": grid.ticks, "missed": grid.missed})
+        rt.declare_token(s)
         st_pub.put(messages.encode_status(ControllerStatus(name, "leader", WAITING)))
         start = rt.wait_start()
-        try:
-            if start is None:
-                return 0
-            core = build_leader(sc, name, start)
-            k = 0
-            next_status = start
-            state = ""
-            while rt.check():
-                clock.sleep_until(start + k * period, rt.wake)
-                if not rt.check():
-                    break
-                if rt.wake.is_set():
-                    rt.wake.clear()
-                now = clock.now()
-                if now < start + k * period:
-                    continue  # woken early (stop order): loop to re-check
-                late = math.floor((now - start) / period) - k
-                if late > 0:
-                    missed += late
-                k += late + 1
-                v, w = (0.0, 0.0) if rt.run_stopped else core.step(now)
-                cmd_pub.put(messages.encode_cmd(v, w, ns(now)))
-                ticks += 1
-                new_state = STOPPED if rt.run_stopped else OK
-                if new_state != state or now >= next_status:
-                    state = new_state
-                    next_status = now + 1.0 / fc.status_rate_hz
-                    rate = fc.control_rate_hz * ticks / max(ticks + missed, 1)
-                    st_pub.put(
-                        messages.encode_status(
-                            ControllerStatus(name, "leader", state, "", now - start, None, None, v, w, rate, missed,
-                                             ticks, now)
-                        )
-                    )  # fmt: skip
+        if start is None:
             return 0
-        finally:
+        core = build_leader(sc, name, start)
+        grid = FixedRate(start, period)
+        every = StatusEvery(1.0 / fc.status_rate_hz)
+        while rt.check():
+            clock.sleep_until(grid.due, rt.wake)
+            if not rt.check():
+                break
+            rt.wake.clear()
             now = clock.now()
-            for _ in range(3):
-                cmd_pub.put(messages.encode_cmd(0.0, 0.0, ns(now)))
-            st_pub.put(messages.encode_status(ControllerStatus(name, "leader", STOPPED, stamp=now)))
-            token.undeclare()
-            for r in run_subs:
-                r.undeclare()
-            rt.write_stats({"ticks": ticks, "missed": missed, "why": rt.why})
+            if not grid.on_tick(now):
+                continue  # woken early (stop order): loop to re-check
+            v, w = (0.0, 0.0) if rt.run_stopped else core.step(now)
+            cmd_pub.put(messages.encode_cmd(v, w, ns(now)))
+            state = STOPPED if rt.run_stopped else OK
+            if every.due(now, state):
+                st = ControllerStatus(name, "leader", state, "", now - start, None, None, v, w, grid.rate_hz,
+                                      grid.missed, grid.ticks, now)  # fmt: skip
+                st_pub.put(messages.encode_status(st))
+        return 0
 
 
 if __name__ == "__main__":

@@ -5,8 +5,9 @@ time [ns since the Unix epoch] (kept non-decreasing per channel); the publisher'
 stamp stays in the payload (``stamp_ns``).  The callback only queues; the main loop
 writes, adds the Foxglove scene (``/fleet/scene``, ``/fleet/tf``, fleet.foxglove) every
 ``SCENE_S`` and flushes the MCAP every ``FLUSH_S`` so a SIGKILLed recorder still leaves a
-readable file (``record.read`` accepts one cut short).  On SIGINT/SIGTERM it drains
-the queue and finishes the file.
+readable file (``record.read`` accepts one cut short).  On SIGINT/SIGTERM
+(``Runtime.session``) it undeclares its token and subscribers, then drains the queue and
+finishes the file.
 """
 
 from __future__ import annotations
@@ -19,8 +20,8 @@ from pathlib import Path
 
 import orjson
 
-from fleet import record, transport
-from fleet.agents.common import AgentConfig, Runtime, cli
+from fleet import record
+from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli
 from fleet.foxglove import SceneState
 
 FLUSH_S = 0.25
@@ -41,13 +42,13 @@ def main(cfg: AgentConfig) -> int:
         inbox.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
 
     written = 0
-    with transport.open_session(cfg.conf, "for the recorder") as s:
-        run_subs = rt.subscribe_run(s)
-        subs = [s.declare_subscriber(keys.all_pose, on_msg), s.declare_subscriber(keys.all_formation, on_msg)]
-        token = s.liveliness().declare_token(keys.alive(transport.RUN, "recorder"))
+    with rt.session("for the recorder") as s:
+        rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, on_msg))
+        rt.undeclare_at_exit(s.declare_subscriber(keys.all_formation, on_msg))
+        rt.stats_at_exit(lambda: {"written": written, "path": str(path)})
+        rt.declare_token(s)
         start = rt.wait_start()
         if start is None:
-            token.undeclare()
             return 0
         meta = {
             "source": "fleet up",
@@ -63,49 +64,48 @@ def main(cfg: AgentConfig) -> int:
         last_log: dict[str, int] = {}
         w = record.McapWriter(path, namespace=sc.fleet.namespace, metadata=meta, chunk_size=CHUNK_BYTES)
         scene = SceneState()
-        try:
-            next_flush = clock.now() + FLUSH_S
-            next_scene = clock.now()
-            while rt.check():
-                rt.wake.wait(0.02)
-                rt.wake.clear()
-                while inbox:
-                    key, data, log_ns = inbox.popleft()
-                    robot, kind = keys.split(key)
-                    log_ns = max(log_ns, last_log.get(key, 0))
-                    last_log[key] = log_ns
-                    with contextlib.suppress(ValueError, KeyError, TypeError):
-                        d = orjson.loads(data)
-                        if kind == "pose":
-                            scene.pose(robot, d)
-                        else:
-                            scene.formation(robot, d)
-                    w.write(robot, kind, data, log_ns)
-                    written += 1
-                if clock.now() >= next_scene:
-                    t_ns = max(time.time_ns(), last_log.get("_scene", 0))
-                    built = scene.build(t_ns)
-                    if built is not None:
-                        w.foxglove(t_ns, *built)
-                        last_log["_scene"] = t_ns
-                    next_scene = clock.now() + SCENE_S
-                if clock.now() >= next_flush:
-                    w.flush()
-                    next_flush = clock.now() + FLUSH_S
-            return 0
-        finally:
-            for x in (*subs, *run_subs):
-                x.undeclare()
-            while inbox:  # what arrived before the subscribers closed
-                key, data, log_ns = inbox.popleft()
-                robot, kind = keys.split(key)
-                log_ns = max(log_ns, last_log.get(key, 0))
-                last_log[key] = log_ns
-                w.write(robot, kind, data, log_ns)
-                written += 1
+
+        def write(key: str, data: bytes, log_ns: int) -> tuple[str, str]:
+            """Write one message (log_time kept non-decreasing per channel); its robot and kind."""
+            nonlocal written
+            robot, kind = keys.split(key)
+            log_ns = max(log_ns, last_log.get(key, 0))
+            last_log[key] = log_ns
+            w.write(robot, kind, data, log_ns)
+            written += 1
+            return robot, kind
+
+        def finish() -> None:  # after the subscribers are gone: what arrived before, then the file's end
+            while inbox:
+                write(*inbox.popleft())
             w.close()
-            token.undeclare()
-            rt.write_stats({"written": written, "path": str(path), "why": rt.why})
+
+        rt.on_exit(ExitStep.CLOSE, finish)
+        next_flush = clock.now() + FLUSH_S
+        next_scene = clock.now()
+        while rt.check():
+            rt.wake.wait(0.02)
+            rt.wake.clear()
+            while inbox:
+                key, data, log_ns = inbox.popleft()
+                robot, kind = write(key, data, log_ns)
+                with contextlib.suppress(ValueError, KeyError, TypeError):
+                    d = orjson.loads(data)
+                    if kind == "pose":
+                        scene.pose(robot, d)
+                    else:
+                        scene.formation(robot, d)
+            if clock.now() >= next_scene:
+                t_ns = max(time.time_ns(), last_log.get("_scene", 0))
+                built = scene.build(t_ns)
+                if built is not None:
+                    w.foxglove(t_ns, *built)
+                    last_log["_scene"] = t_ns
+                next_scene = clock.now() + SCENE_S
+            if clock.now() >= next_flush:
+                w.flush()
+                next_flush = clock.now() + FLUSH_S
+        return 0
 
 
 if __name__ == "__main__":
