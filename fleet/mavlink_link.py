@@ -1,16 +1,24 @@
-"""The MAVLink side of the rover bridge: one ArduPilot Rover, one link, one reader thread.
+"""The MAVLink side of the rover bridge: one ArduPilot Rover, one link, one reader thread (the I/O part).
 
 ``RoverLink`` connects by URL (``tcp:HOST:PORT``, ``udpin:HOST:PORT``,
 ``udpout:HOST:PORT``, a serial device ``/dev/ttyUSB0`` with ``baud``), waits for an
 ArduPilot ground rover's heartbeat, requests stream rates with
-MAV_CMD_SET_MESSAGE_INTERVAL, keeps the latest pose in the fleet's ENU world frame
-(via ``fleet.geo``), sets GUIDED and arms (waiting, retrying, and reporting the
-autopilot's STATUSTEXT reasons), and sends velocity targets.
+MAV_CMD_SET_MESSAGE_INTERVAL, keeps the latest pose in the fleet's ENU world frame,
+sets GUIDED and arms (waiting, retrying, and reporting the autopilot's STATUSTEXT
+reasons), and sends velocity targets.
+
+Split as the emulator is (``fleet.mavemu`` the pure model, ``fleet.rover_emulator`` the socket loop):
+
+- ``fleet.rover_state.LinkState``: the pure state machine (messages and times in, events out);
+- ``fleet.rover_pose``: the pure telemetry record and its conversion to the fleet's ENU pose;
+- ``fleet.rover_commander``: what is sent, and the ACK waits and re-sends (``Commander``);
+- this module: the connection, the reader thread, the locks, logging and the event callback,
+  wiring the three; and ``VelocityStreamer``, the thread that re-sends the latest target.
 
 Threads: one reader thread owns ``recv`` on the pymavlink connection (mavutil has no
 locks; two readers would split packets).  Senders take ``_send_lock`` because
-pymavlink's sequence number and signing timestamp are shared state.  Everything the
-reader updates is behind ``_state_lock``; ``_cond`` wakes waiters on ACKs and heartbeats.
+pymavlink's sequence number and signing timestamp are shared state.  The ``LinkState``
+is touched only under ``_cond``, which wakes ACK waiters after every message.
 
 Failsafe rules of the bridge, as the issue asks:
 - stale commands, a dropped link, or ``stop()``: command zero, then HOLD;
@@ -36,80 +44,51 @@ from typing import Any
 # isort: off
 # fleet.mavproto sets MAVLINK20 and MAVLINK_DIALECT, which pymavlink.mavutil reads when imported.
 from fleet import geo, mavproto
-from fleet.mavproto import GUIDED, HOLD, mavlink
+from fleet.mavproto import HOLD, mavlink
 from pymavlink import mavutil
 # isort: on
 
+from fleet.rover_commander import (
+    LEGACY_STREAMS,
+    STREAM_IDS,
+    Commander,
+    CommandRefused,
+    heartbeat_message,
+    result_name,
+    streamer_step,
+)
+from fleet.rover_pose import RoverPose, enu_pose
+from fleet.rover_state import LinkError, LinkEvent, LinkState, NoHeartbeat, Reaction, is_gcs, vehicle_error
+
+__all__ = [
+    "LEGACY_STREAMS",
+    "STREAM_IDS",
+    "CommandRefused",
+    "LinkError",
+    "LinkEvent",
+    "LinkSnapshot",
+    "NoHeartbeat",
+    "RoverLink",
+    "RoverPose",
+    "VelocityStreamer",
+    "result_name",
+]
+
 log = logging.getLogger("fleet.mavlink_link")
-
-STREAM_IDS = {
-    "GLOBAL_POSITION_INT": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
-    "LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-}
-# The legacy stream groups that carry them (ArduPilot's GCS_MAVLink_Rover.cpp: STREAM_POSITION sends
-# MSG_LOCATION and MSG_LOCAL_POSITION, STREAM_EXTRA1 sends MSG_ATTITUDE), for REQUEST_DATA_STREAM.
-LEGACY_STREAMS = {
-    "GLOBAL_POSITION_INT": mavlink.MAV_DATA_STREAM_POSITION,
-    "ATTITUDE": mavlink.MAV_DATA_STREAM_EXTRA1,
-    "LOCAL_POSITION_NED": mavlink.MAV_DATA_STREAM_POSITION,
-}
-
-
-def result_name(result: int) -> str:
-    e = mavlink.enums["MAV_RESULT"].get(result)
-    return e.name if e is not None else str(result)
-
-
-class LinkError(RuntimeError):
-    """The link cannot be used: no heartbeat, wrong vehicle, no ACK, link lost."""
-
-
-class NoHeartbeat(LinkError):
-    """No autopilot heartbeat came (yet): the vehicle may still be booting, so a caller may retry."""
-
-
-class CommandRefused(LinkError):
-    """The autopilot answered a command with a refusal; ``result`` and ``reasons`` say why."""
-
-    def __init__(self, what: str, result: int | None, reasons: list[str]) -> None:
-        self.what, self.result, self.reasons = what, result, reasons
-        res = "no COMMAND_ACK" if result is None else f"COMMAND_ACK {result_name(result)}"
-        why = "; ".join(reasons) if reasons else "no STATUSTEXT reason received"
-        super().__init__(f"{what} refused: {res} ({why})")
+HEARTBEAT_EVERY_S = 1.0  # the bridge's own heartbeat
+READ_TIMEOUT_S = 0.05  # one recv wait of the reader: bounds how late a link loss or close() is seen
 
 
 @dataclass(frozen=True)
-class RoverPose:
-    """Latest rover state in the fleet's world frame.
+class LinkSnapshot:
+    """The link's flags at one instant, read together: ``mode`` (custom mode, None before a HEARTBEAT),
+    ``armed``, ``link_lost``, ``takeover``, ``engaged``."""
 
-    ``x``, ``y`` [m; ENU east/north of the scenario's geodetic origin], ``theta`` [rad; CCW from
-    east], ``v`` [m/s; signed speed along the heading], ``w`` [rad/s; CCW positive], ``t`` [s; local
-    monotonic clock when the newest message arrived], ``time_boot_ms`` [ms; autopilot clock];
-    ``t_position``, ``t_attitude`` [s; same clock]: when the GLOBAL_POSITION_INT and the ATTITUDE used arrived.
-    """
-
-    t: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    w: float
-    time_boot_ms: int
-    t_position: float = math.nan
-    t_attitude: float = math.nan
-
-
-@dataclass(frozen=True)
-class LinkEvent:
-    """Something the bridge must report.
-
-    ``kind``: takeover, link_lost, link_restored, link_lost_stop, stale, stopped, streams, statustext, mode.
-    """
-
-    kind: str
-    text: str
-    t: float
+    mode: int | None
+    armed: bool
+    link_lost: bool
+    takeover: bool
+    engaged: bool
 
 
 class RoverLink:
@@ -143,43 +122,89 @@ class RoverLink:
         self.on_telemetry = on_telemetry  # called on the reader thread after each pose message: keep it tiny
         self.clock = clock
         self.tcp_retries = tcp_retries
-        self.target_system = 0
-        self.target_component = 0
         self.conn: Any = None
         self._send_lock = threading.Lock()
-        self._state_lock = threading.Lock()
-        self._cond = threading.Condition(self._state_lock)
+        self._cond = threading.Condition(threading.Lock())
         self._reader: threading.Thread | None = None
         self._stop = threading.Event()
         self._eof = False
-        # State written by the reader thread (guarded by _state_lock).
-        self.mode: int | None = None
-        self.armed = False
-        self.last_heartbeat = -math.inf
-        self.link_lost = False
-        self.takeover = False
-        self.engaged = False  # we put it in GUIDED and armed it; cleared on takeover/stop
-        self._expected_mode: int | None = None
-        self._acks: dict[int, tuple[int, float]] = {}
-        self._texts: collections.deque[tuple[float, int, str]] = collections.deque(maxlen=64)
+        self._state = LinkState(url, source_system, heartbeat_timeout_s)
+        self._cmd = Commander(self._state, self._cond, self._send, clock, self._stop.wait, self.report)
         self.events: collections.deque[LinkEvent] = collections.deque(maxlen=256)
-        self._gpi: Any = None
-        self._att: Any = None
-        self._lpn: Any = None
-        self._t_pose = -math.inf
-        self._t_gpi = -math.inf
-        self._t_att = -math.inf
-        self.received_from_others = 0
-        self._hold_on_restore = False
-        # When we last changed mode or arming ourselves; a heartbeat already in flight then is stale.
-        self._own_change_at = -math.inf
-        self.ack_timeout_s = 1.5
-        self.command_retries = 3
-        # What request_streams asked for, to ask again on a reopened connection.
-        self._stream_rate_hz: float | None = None
-        self._legacy_streams: set[int] = set()
         self.reopen_every_s = 1.0
         self.reopened = 0
+
+    # ------------------------------------------------------------------ state, read under the lock
+
+    def _read(self, attr: str) -> Any:
+        with self._cond:
+            return getattr(self._state, attr)
+
+    @property
+    def target_system(self) -> int:
+        return int(self._read("target_system"))
+
+    @property
+    def target_component(self) -> int:
+        return int(self._read("target_component"))
+
+    @property
+    def mode(self) -> int | None:
+        """The rover's custom mode (``fleet.mavproto``: HOLD, GUIDED, ...), None before its first HEARTBEAT."""
+        m: int | None = self._read("mode")
+        return m
+
+    @property
+    def armed(self) -> bool:
+        return bool(self._read("armed"))
+
+    @property
+    def last_heartbeat(self) -> float:
+        """When the last HEARTBEAT of the rover arrived [s; ``clock``]."""
+        return float(self._read("last_heartbeat"))
+
+    @property
+    def link_lost(self) -> bool:
+        return bool(self._read("link_lost"))
+
+    @property
+    def takeover(self) -> bool:
+        """Someone else changed the mode or disarmed while the bridge drove: it sends nothing any more."""
+        return bool(self._read("takeover"))
+
+    @property
+    def engaged(self) -> bool:
+        """The bridge put the rover in GUIDED and armed it; cleared on takeover and on the bridge's own stop."""
+        return bool(self._read("engaged"))
+
+    @property
+    def received_from_others(self) -> int:
+        """Packets from other systems (a GCS, another vehicle, forged), counted and ignored."""
+        return int(self._read("received_from_others"))
+
+    def snapshot(self) -> LinkSnapshot:
+        """Mode, arming and the bridge's flags, read together (one consistent instant)."""
+        with self._cond:
+            s = self._state
+            return LinkSnapshot(s.mode, s.armed, s.link_lost, s.takeover, s.engaged)
+
+    @property
+    def ack_timeout_s(self) -> float:
+        """How long one COMMAND_LONG waits for its ACK before a re-send [s]."""
+        return self._cmd.ack_timeout_s
+
+    @ack_timeout_s.setter
+    def ack_timeout_s(self, value: float) -> None:
+        self._cmd.ack_timeout_s = value
+
+    @property
+    def command_retries(self) -> int:
+        """Re-sends of a COMMAND_LONG that gets no ACK."""
+        return self._cmd.command_retries
+
+    @command_retries.setter
+    def command_retries(self, value: int) -> None:
+        self._cmd.command_retries = value
 
     # ------------------------------------------------------------------ connect
 
@@ -213,7 +238,7 @@ class RoverLink:
         self.conn = self._open(self.tcp_retries)
         if self.url.startswith("udpout:"):
             # A udpout peer learns our address only from a packet we send.
-            self._send_heartbeat()
+            self._send(heartbeat_message())
         deadline = self.clock() + timeout_s
         hb = None
         others: list[str] = []
@@ -230,27 +255,19 @@ class RoverLink:
                 raise NoHeartbeat(f"{self.url}: connection closed by the peer")
             if m is None:
                 if self.url.startswith("udpout:"):
-                    self._send_heartbeat()
+                    self._send(heartbeat_message())
                 continue
-            if m.autopilot == mavproto.MAV_AUTOPILOT_INVALID:
+            if is_gcs(m):
                 others.append(f"sys {m.get_srcSystem()} (a GCS or companion)")
                 continue
             hb = m
-        if hb.autopilot != mavproto.MAV_AUTOPILOT_ARDUPILOTMEGA or hb.type not in (
-            mavproto.MAV_TYPE_GROUND_ROVER,
-            mavproto.MAV_TYPE_SURFACE_BOAT,
-        ):
-            ap = mavlink.enums["MAV_AUTOPILOT"].get(hb.autopilot)
-            ty = mavlink.enums["MAV_TYPE"].get(hb.type)
+        why = vehicle_error(hb, self.url)
+        if why is not None:
             self.conn.close()
-            raise LinkError(
-                f"{self.url}: sys {hb.get_srcSystem()} is {ty.name if ty else hb.type} running "
-                f"{ap.name if ap else hb.autopilot}; the bridge drives only ArduPilot Rover "
-                "(MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_ARDUPILOTMEGA)"
-            )
-        self.target_system = hb.get_srcSystem()
-        self.target_component = hb.get_srcComponent()
-        self._on_heartbeat(hb)
+            raise LinkError(why)
+        with self._cond:
+            r = self._state.bind(hb, self.clock())
+        self._react(r)
         self._reader = threading.Thread(target=self._read_loop, name=f"mavlink-reader-{self.url}", daemon=True)
         self._reader.start()
         return self
@@ -288,9 +305,8 @@ class RoverLink:
             old.close()
         self._eof = False
         self.reopened += 1
-        self._emit("reconnected", f"{self.url}: connection open again; waiting for a HEARTBEAT")
-        if self._stream_rate_hz is not None:
-            self._send_stream_requests(self._stream_rate_hz, self._legacy_streams)
+        self.report("reconnected", f"{self.url}: connection open again; waiting for a HEARTBEAT")
+        self._cmd.resend_stream_requests()
 
     def _read_loop(self) -> None:
         next_hb = 0.0
@@ -302,122 +318,46 @@ class RoverLink:
                 self._reopen()
             if now >= next_hb:
                 # The bridge's own heartbeat, so the autopilot (and a GCS) can see it.
-                self._send_heartbeat()
-                next_hb = now + 1.0
+                self._send(heartbeat_message())
+                next_hb = now + HEARTBEAT_EVERY_S
             try:
-                m = None if self._eof else self.conn.recv_match(blocking=True, timeout=0.05)
+                m = None if self._eof else self.conn.recv_match(blocking=True, timeout=READ_TIMEOUT_S)
             except (OSError, mavlink.MAVError) as e:
                 log.warning("%s: read error %s", self.url, e)
                 m = None
                 self._eof = True
             if self._eof:
                 # A closed socket is a lost link; wait out the loop without spinning.
-                self._stop.wait(0.05)
+                self._stop.wait(READ_TIMEOUT_S)
             if m is not None:
-                self._dispatch(m)
-            self._check_link(self.clock())
+                with self._cond:
+                    r = self._state.on_message(m, self.clock())
+                    self._cond.notify_all()  # an ACK or a STATUSTEXT may be awaited
+                self._react(r)
+            with self._cond:
+                r = self._state.check(self.clock(), closed=self._eof)
+            self._react(r)
 
-    def _dispatch(self, m: Any) -> None:
-        mtype = m.get_type()
-        if mtype == "BAD_DATA":
-            return
-        if m.get_srcSystem() != self.target_system:
-            # Another vehicle, a GCS or a forged packet: never let it move our state.
-            with self._state_lock:
-                self.received_from_others += 1
-            return
-        if mtype == "HEARTBEAT":
-            if m.get_srcComponent() == self.target_component:
-                self._on_heartbeat(m)
-            return
-        now = self.clock()
-        with self._cond:
-            if mtype == "GLOBAL_POSITION_INT":
-                self._gpi, self._t_pose, self._t_gpi = m, now, now
-            elif mtype == "ATTITUDE":
-                self._att, self._t_pose, self._t_att = m, now, now
-            elif mtype == "LOCAL_POSITION_NED":
-                self._lpn, self._t_pose = m, now
-            elif mtype == "COMMAND_ACK":
-                if m.target_system in (0, self.source_system):
-                    self._acks[m.command] = (m.result, now)
-                    self._cond.notify_all()
-            elif mtype == "STATUSTEXT":
-                text = mavproto.statustext_str(m)
-                self._texts.append((now, m.severity, text))
-                self._cond.notify_all()
-        if mtype == "STATUSTEXT":
-            self._emit("statustext", mavproto.statustext_str(m))
-        elif self.on_telemetry is not None and mtype in STREAM_IDS:
+    def _react(self, r: Reaction) -> None:
+        """Carry out a ``LinkState`` reaction, outside the lock (callbacks and sends must not hold it)."""
+        if r.send_hold:
+            self._cmd.send_mode_no_wait(HOLD)
+        for ev in r.events:
+            self._announce(ev)
+        if r.telemetry and self.on_telemetry is not None:
             self.on_telemetry()
 
-    def _on_heartbeat(self, m: Any) -> None:
-        now = self.clock()
-        report: list[tuple[str, str]] = []
-        resend_hold = False
-        with self._cond:
-            if now - self._own_change_at < 0.5 and (
-                m.custom_mode != self._expected_mode or not (m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            ):
-                # Sent before our own accepted change took effect (UDP can reorder): neither a takeover
-                # nor a disarm; the next heartbeat tells.
-                self.last_heartbeat = now
-                return
-            old_mode = self.mode
-            self.mode = m.custom_mode
-            was_armed = self.armed
-            self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            self.last_heartbeat = now
-            if self.link_lost:
-                self.link_lost = False
-                report.append(("link_restored", f"heartbeat from sys {self.target_system} again"))
-                if self._hold_on_restore and self.mode != HOLD:
-                    # The HOLD sent while the link was down may be lost; repeat it, without waiting here
-                    # (this is the reader thread, which must not block on an ACK it would itself read).
-                    self._hold_on_restore = False
-                    resend_hold = True
-            if old_mode is not None and old_mode != self.mode:
-                if self.engaged and self.mode != self._expected_mode:
-                    # Someone else changed the mode: stand down and never fight it.
-                    self.engaged = False
-                    self.takeover = True
-                    report.append(
-                        (
-                            "takeover",
-                            f"mode changed {mavproto.mode_name(old_mode)} -> {mavproto.mode_name(self.mode)} by "
-                            "someone else; the bridge stops sending targets",
-                        )
-                    )
-                else:
-                    report.append(("mode", f"mode {mavproto.mode_name(old_mode)} -> {mavproto.mode_name(self.mode)}"))
-            if was_armed and not self.armed and self.engaged:
-                # Disarmed by a pilot, a GCS or a failsafe: same rule, stand down.
-                self.engaged = False
-                self.takeover = True
-                report.append(("takeover", "disarmed by someone else; the bridge stops sending targets"))
-            self._cond.notify_all()
-        if resend_hold:
-            self._send_mode_no_wait(HOLD)
-        for kind, text in report:
-            self._emit(kind, text)
+    def report(self, kind: str, text: str) -> None:
+        """Record and announce an event now (``events``, the log, ``on_event``); the streamer's stale and
+        link_lost_stop go through here."""
+        self._announce(LinkEvent(kind, text, self.clock()))
 
-    def _check_link(self, now: float) -> None:
-        lost = False
-        with self._state_lock:
-            if not self.link_lost and (now - self.last_heartbeat > self.heartbeat_timeout_s or self._eof):
-                self.link_lost = True
-                lost = True
-        if lost:
-            why = "connection closed" if self._eof else f"no HEARTBEAT for {self.heartbeat_timeout_s:.1f} s"
-            self._emit("link_lost", f"{self.url}: {why}")
-
-    def _emit(self, kind: str, text: str) -> None:
-        ev = LinkEvent(kind, text, self.clock())
+    def _announce(self, ev: LinkEvent) -> None:
         self.events.append(ev)
-        if kind in ("takeover", "link_lost"):
-            log.warning("%s: %s", self.url, text)
+        if ev.kind in ("takeover", "link_lost"):
+            log.warning("%s: %s", self.url, ev.text)
         else:
-            log.info("%s: %s: %s", self.url, kind, text)
+            log.info("%s: %s: %s", self.url, ev.kind, ev.text)
         if self.on_event is not None:
             try:
                 self.on_event(ev)
@@ -427,122 +367,14 @@ class RoverLink:
     # ------------------------------------------------------------------ state
 
     def pose(self) -> RoverPose | None:
-        """Latest pose in the fleet's ENU world frame, or None before a position fix.
-
-        Position from GLOBAL_POSITION_INT (geodetic -> ENU about the scenario origin), heading from
-        ATTITUDE.yaw (NED -> ENU theta), v from LOCAL_POSITION_NED's NED velocity along the NED
-        heading (GLOBAL_POSITION_INT's if no LOCAL_POSITION_NED yet), w = -ATTITUDE.yawspeed (NED -> ENU).
-        """
-        with self._state_lock:
-            gpi, att, lpn, t = self._gpi, self._att, self._lpn, self._t_pose
-            t_gpi, t_att = self._t_gpi, self._t_att
-        if gpi is None or att is None or (gpi.lat == 0 and gpi.lon == 0):
-            return None  # ArduPilot reports 0, 0 until its EKF has a position
-        p = geo.geodetic_to_enu(
-            geo.Geodetic(geo.degrees_e7_to_deg(gpi.lat), geo.degrees_e7_to_deg(gpi.lon), gpi.alt / 1000.0),
-            self.origin,
-        )
-        if lpn is not None:
-            vn, ve = lpn.vx, lpn.vy
-        else:
-            vn, ve = gpi.vx / 100.0, gpi.vy / 100.0
-        v = geo.speed_along_heading_ned(vn, ve, att.yaw)
-        return RoverPose(
-            t,
-            p.e,
-            p.n,
-            geo.yaw_ned_to_theta_enu(att.yaw),
-            v,
-            geo.yaw_rate_ned_to_enu(att.yawspeed),
-            max(gpi.time_boot_ms, att.time_boot_ms),
-            t_gpi,
-            t_att,
-        )
+        """Latest pose in the fleet's ENU world frame, or None before a position fix (``rover_pose.enu_pose``)."""
+        with self._cond:
+            tel = self._state.telemetry  # immutable: converted outside the lock
+        return enu_pose(tel, self.origin)
 
     def statustexts(self, since: float = -math.inf) -> list[str]:
-        with self._state_lock:
-            return [t for (ts, _, t) in self._texts if ts >= since]
-
-    # ------------------------------------------------------------------ sending
-
-    def _send(self, msg: Any) -> None:
-        with self._send_lock:
-            self.conn.mav.send(msg)
-
-    def _send_heartbeat(self) -> None:
-        self._send(
-            mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavproto.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
-            )
-        )
-
-    def _send_command(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
-        """One COMMAND_LONG to the rover, params padded to seven; no waiting (``command`` waits)."""
-        p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        self._send(
-            mavlink.MAVLink_command_long_message(self.target_system, self.target_component, command, confirmation, *p)
-        )
-
-    def command(
-        self, command: int, *params: float, timeout_s: float | None = None, retries: int | None = None
-    ) -> int | None:
-        """Send a COMMAND_LONG and wait for its COMMAND_ACK; returns the MAV_RESULT, None if never acked.
-
-        Re-sends (confirmation 1, 2, ...) when no ACK arrives: ACKs can be lost on UDP and serial.
-        """
-        timeout_s = self.ack_timeout_s if timeout_s is None else timeout_s
-        retries = self.command_retries if retries is None else retries
-        for attempt in range(retries + 1):
-            sent = self.clock()
-            self._send_command(command, params, attempt)
-            with self._cond:
-                ok = self._cond.wait_for(
-                    lambda sent=sent: command in self._acks and self._acks[command][1] >= sent, timeout=timeout_s
-                )
-                if ok:
-                    return self._acks[command][0]
-        return None
-
-    def request_streams(self, rate_hz: float = 25.0) -> list[str]:
-        """MAV_CMD_SET_MESSAGE_INTERVAL (511) for GLOBAL_POSITION_INT, ATTITUDE, LOCAL_POSITION_NED.
-
-        No ACK at all means the link does not work (or signing is refused): ``CommandRefused``.  A
-        refused rate (firmware older than the command answers UNSUPPORTED; a slow serial link can be
-        capped) is asked for again the legacy way, REQUEST_DATA_STREAM of the stream group that
-        carries it (no ACK exists for that), reported as a ``streams`` event and returned.  Whether
-        telemetry then flows is the caller's to check (``wait_pose``).
-        """
-        refused: list[str] = []
-        legacy: set[int] = set()
-        for name, msg_id in STREAM_IDS.items():
-            r = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, mavproto.interval_us_for_rate(rate_hz))
-            if r is None:
-                raise CommandRefused(f"SET_MESSAGE_INTERVAL {name} {rate_hz:g} Hz", r, self.statustexts())
-            if r != mavlink.MAV_RESULT_ACCEPTED:
-                refused.append(f"{name} {rate_hz:g} Hz: {result_name(r)}")
-                legacy.add(LEGACY_STREAMS[name])
-        self._send_legacy_requests(rate_hz, legacy)
-        self._stream_rate_hz, self._legacy_streams = rate_hz, legacy
-        if refused:
-            groups = ", ".join(mavlink.enums["MAV_DATA_STREAM"][i].name for i in sorted(legacy))
-            self._emit(
-                "streams", "stream rates refused: " + "; ".join(refused) + f"; asked by REQUEST_DATA_STREAM ({groups})"
-            )
-        return refused
-
-    def _send_legacy_requests(self, rate_hz: float, stream_ids: set[int]) -> None:
-        for stream_id in sorted(stream_ids):
-            self._send(
-                mavlink.MAVLink_request_data_stream_message(
-                    self.target_system, self.target_component, stream_id, max(1, round(rate_hz)), 1
-                )
-            )
-
-    def _send_stream_requests(self, rate_hz: float, legacy: set[int]) -> None:
-        """``request_streams`` without waiting for ACKs (for the reader thread, which reads them)."""
-        for msg_id in STREAM_IDS.values():
-            self._send_command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, mavproto.interval_us_for_rate(rate_hz)))
-        self._send_legacy_requests(rate_hz, legacy)
+        """The autopilot's STATUSTEXTs that arrived at or after ``since`` [s; ``clock``], oldest first."""
+        return self._cmd.statustexts(since)
 
     def wait_pose(self, timeout_s: float) -> RoverPose:
         """The first pose (GLOBAL_POSITION_INT with a fix, and ATTITUDE); ``LinkError`` if none comes in time."""
@@ -558,34 +390,39 @@ class RoverLink:
                 )
             time.sleep(0.02)
 
-    def set_mode(self, custom_mode: int) -> None:
-        """MAV_CMD_DO_SET_MODE with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.
+    # ------------------------------------------------------------------ sending
 
-        ArduPilot acks ACCEPTED only after the mode has changed (``_set_mode_common``), so the ACK is
-        taken as the new mode without waiting up to a second for the next 1 Hz heartbeat.
+    def _send(self, msg: Any) -> None:
+        with self._send_lock:
+            self.conn.mav.send(msg)
+
+    def command(
+        self, command: int, *params: float, timeout_s: float | None = None, retries: int | None = None
+    ) -> int | None:
+        """Send a COMMAND_LONG and wait for its COMMAND_ACK; returns the MAV_RESULT, None if never acked.
+
+        Re-sends (confirmation 1, 2, ...) when no ACK arrives: ACKs can be lost on UDP and serial.
         """
-        with self._state_lock:
-            self._expected_mode = custom_mode
-        since = self.clock()
-        r = self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
-        if r != mavlink.MAV_RESULT_ACCEPTED:
-            raise CommandRefused(f"mode {mavproto.mode_name(custom_mode)}", r, self.statustexts(since))
-        with self._cond:
-            self.mode = custom_mode
-            self._own_change_at = self.clock()
+        return self._cmd.command(command, *params, timeout_s=timeout_s, retries=retries)
+
+    def request_streams(self, rate_hz: float = 25.0) -> list[str]:
+        """MAV_CMD_SET_MESSAGE_INTERVAL (511) for GLOBAL_POSITION_INT, ATTITUDE, LOCAL_POSITION_NED.
+
+        No ACK at all means the link does not work (or signing is refused): ``CommandRefused``.  A
+        refused rate (firmware older than the command answers UNSUPPORTED; a slow serial link can be
+        capped) is asked for again the legacy way, REQUEST_DATA_STREAM of the stream group that
+        carries it (no ACK exists for that), reported as a ``streams`` event and returned.  Whether
+        telemetry then flows is the caller's to check (``wait_pose``).
+        """
+        return self._cmd.request_streams(rate_hz)
+
+    def set_mode(self, custom_mode: int) -> None:
+        """MAV_CMD_DO_SET_MODE with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (``CommandRefused`` unless ACCEPTED)."""
+        self._cmd.set_mode(custom_mode)
 
     def arm(self) -> None:
         """MAV_CMD_COMPONENT_ARM_DISARM(1); on refusal raises with the ACK result and the STATUSTEXT reasons."""
-        since = self.clock()
-        r = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        if r != mavlink.MAV_RESULT_ACCEPTED:
-            # ArduPilot sends the reason (e.g. "PreArm: Need Position Estimate") as STATUSTEXT before the
-            # ACK; over a lossy link it may trail a little.
-            time.sleep(0.05)
-            raise CommandRefused("arm", r, self.statustexts(since))
-        with self._cond:
-            self.armed = True
-            self._own_change_at = self.clock()
+        self._cmd.arm()
 
     def engage(
         self,
@@ -598,87 +435,27 @@ class RoverLink:
         ``progress`` gets a line per attempt with the autopilot's reason.  On giving up, raises
         ``CommandRefused`` carrying the last COMMAND_ACK result and STATUSTEXT reasons.
         """
-        deadline = self.clock() + timeout_s
-        start = self.clock()
-        last: CommandRefused | None = None
-        while True:
-            try:
-                if self.mode != GUIDED:
-                    self.set_mode(GUIDED)
-                if not self.armed:
-                    self.arm()
-                with self._state_lock:
-                    self.engaged = True
-                    self.takeover = False
-                if progress is not None:
-                    progress(f"GUIDED and armed after {self.clock() - start:.1f} s")
-                return
-            except CommandRefused as e:
-                last = e
-                if progress is not None:
-                    progress(f"waiting for the autopilot ({self.clock() - start:.0f} s): {e}")
-            if self.clock() + retry_every_s > deadline:
-                assert last is not None
-                raise last
-            self._stop.wait(retry_every_s)
+        self._cmd.engage(timeout_s, retry_every_s, progress)
+
+    def resume(self) -> None:
+        """GUIDED again and engaged, after the bridge's own stop left the rover armed in HOLD (the caller checks
+        that); ``LinkError`` if GUIDED is refused."""
+        self._cmd.resume()
+
+    def stand_down(self) -> None:
+        """Someone else has the rover (the caller found it not as the bridge left it): never send targets again."""
+        with self._cond:
+            self._state.stand_down()
 
     def send_velocity(self, v_m_s: float, w_rad_s: float) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_BODY_NED, type_mask 0x05C7: speed vx [m/s; body forward,
         sign = direction] and yaw_rate = NED yaw rate = -w (ENU CCW w -> NED clockwise).  Returns False (and
         sends nothing) unless engaged: after a takeover the bridge never sends targets."""
-        with self._state_lock:
-            if not self.engaged:
-                return False
-        boot_ms = 0
-        with self._state_lock:
-            if self._att is not None:
-                boot_ms = self._att.time_boot_ms
-        self._send(
-            mavlink.MAVLink_set_position_target_local_ned_message(
-                boot_ms,
-                self.target_system,
-                self.target_component,
-                mavlink.MAV_FRAME_BODY_NED,
-                mavproto.TYPE_MASK_VELOCITY_YAW_RATE,
-                0.0,
-                0.0,
-                0.0,
-                float(v_m_s),
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                geo.yaw_rate_enu_to_ned(float(w_rad_s)),
-            )
-        )
-        return True
-
-    def _send_mode_no_wait(self, custom_mode: int) -> None:
-        with self._state_lock:
-            self._expected_mode = custom_mode
-        self._send_command(mavlink.MAV_CMD_DO_SET_MODE, (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode))
+        return self._cmd.send_velocity(v_m_s, w_rad_s)
 
     def stop_and_hold(self, reason: str) -> None:
         """Zero velocity, then HOLD; skipped entirely after a takeover (never fight the other controller)."""
-        with self._state_lock:
-            if self.takeover or not self.engaged:
-                return
-        self.send_velocity(0.0, 0.0)
-        with self._state_lock:
-            self.engaged = False
-        try:
-            if self.link_lost:
-                # No ACK can come back: send HOLD now, and again when the heartbeat returns.
-                with self._state_lock:
-                    self._hold_on_restore = True
-                self._send_mode_no_wait(HOLD)
-            else:
-                self.set_mode(HOLD)
-        except LinkError as e:
-            log.warning("%s: HOLD after %s failed: %s", self.url, reason, e)
-        self._emit("stopped", f"zero velocity and HOLD: {reason}")
+        self._cmd.stop_and_hold(reason)
 
 
 class VelocityStreamer:
@@ -686,7 +463,8 @@ class VelocityStreamer:
 
     ``set(v, w)`` from the caller's loop; if no ``set`` for ``stale_after_s``, or the link is lost,
     the streamer commands zero and HOLD once and stops sending.  After a takeover it sends nothing.
-    ``tick(now)`` holds the logic, so a caller can drive it from its own loop instead of ``start()``.
+    ``tick(now)`` holds the logic (``rover_commander.streamer_step``), so a caller can drive it from its
+    own loop instead of ``start()``.
     """
 
     def __init__(self, link: RoverLink, rate_hz: float = 20.0, stale_after_s: float = 0.5) -> None:
@@ -715,23 +493,22 @@ class VelocityStreamer:
             state, (v, w), t_cmd = self.state, self._cmd, self._t_cmd
         if state != "streaming":
             return
-        if self.link.takeover:
+        s = self.link.snapshot()
+        step = streamer_step(now, t_cmd, self.stale_after_s, s.takeover, s.link_lost)
+        if step == "stand_down":
             with self._lock:
                 self.state = "standing_down"
-            return
-        if self.link.link_lost:
-            self._halt("link lost")
-            return
-        if now - t_cmd > self.stale_after_s:
-            self._halt(f"no command for {self.stale_after_s:.2f} s")
-            return
-        if self.link.send_velocity(v, w):
+        elif step == "link_lost":
+            self._halt("link_lost_stop", "link lost")
+        elif step == "stale":
+            self._halt("stale", f"no command for {self.stale_after_s:.2f} s")
+        elif self.link.send_velocity(v, w):
             self.sent += 1
 
-    def _halt(self, reason: str) -> None:
+    def _halt(self, kind: str, reason: str) -> None:
         with self._lock:
             self.state = "stopped"
-        self.link._emit("stale" if reason.startswith("no command") else "link_lost_stop", reason)
+        self.link.report(kind, reason)
         self.link.stop_and_hold(reason)
 
     def start(self) -> VelocityStreamer:

@@ -334,9 +334,7 @@ def test_a_closed_connection_is_reopened_and_the_rover_found_as_the_bridge_left_
         t_back = time.monotonic()
         assert wait_for(lambda: (p := link.pose()) is not None and p.t > t_back, 3.0)  # streams flow again
         assert srv.model.armed
-        link.set_mode(GUIDED)  # what the bridge's resume does
-        with link._state_lock:
-            link.engaged = True
+        link.resume()  # what the bridge does: GUIDED again, and engaged
         again = VelocityStreamer(link, rate_hz=20).start()
         end = time.monotonic() + 1.0
         while time.monotonic() < end:

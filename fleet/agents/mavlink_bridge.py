@@ -35,7 +35,7 @@ from fleet.agents.common import AgentConfig, Runtime, cli
 from fleet.build import initial_poses
 from fleet.clock import ns
 from fleet.mavlink_link import CommandRefused, LinkError, LinkEvent, NoHeartbeat, RoverLink, VelocityStreamer
-from fleet.mavproto import GUIDED, HOLD, load_signing_key, mode_name
+from fleet.mavproto import HOLD, load_signing_key, mode_name
 
 log = logging.getLogger("mavlink_bridge")
 RETRY_CONNECT_S = 1.0
@@ -338,8 +338,7 @@ def _resume(
         return old
     if link.mode != HOLD or not link.armed:
         # Not the HOLD we left it in: someone else changed it; stand down for good.
-        with link._state_lock:
-            link.takeover = True
+        link.stand_down()
         stats["takeovers"] += 1
         status.set(
             "takeover",
@@ -350,12 +349,10 @@ def _resume(
         )
         return old
     try:
-        link.set_mode(GUIDED)
+        link.resume()
     except LinkError as e:
         status.set("stale", f"commands are back but GUIDED failed: {e}", link, warn=True)
         return old
-    with link._state_lock:
-        link.engaged = True
     stats["resumed"] += 1
     status.set("ok", "commands are back: GUIDED again", link)
     return VelocityStreamer(link, rate_hz=rate_hz, stale_after_s=cmd_timeout)
