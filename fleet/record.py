@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import json
 import math
+import operator
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,8 +24,8 @@ from typing import Any, BinaryIO
 import foxglove
 import numpy as np
 import orjson
+import zstandard
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-from mcap.reader import NonSeekingReader, make_reader
 
 from fleet import formation, messages
 from fleet.model import follower_from_relative
@@ -224,63 +226,230 @@ class Recording:
 
 
 def _iter(f: BinaryIO, rec: Recording):
-    yielded = 0
+    """Every message in ``f`` as ``(topic, log_time_ns, data)``, in file order.
+
+    One pass over the file's records (no summary, no index): the ``fleet`` metadata record
+    goes to ``rec.metadata``, and a file that does not end in a footer and the closing
+    magic (a writer killed before ``finish``) sets ``rec.truncated`` and ``rec.problem``
+    and yields every message of every complete chunk before the cut.
+    """
+    for topic, datas, logs in _scan(f.read(), rec, want=None):
+        for lt, data in zip(logs, datas, strict=True):
+            yield topic, lt, data
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+_OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA = 0x02, 0x04, 0x05, 0x06, 0x0C
+_REC = struct.Struct("<BQ")  # every record: opcode, body length
+_MSG = struct.Struct("<HIQ")  # a message body's start: channel id, sequence, log_time (then publish_time, data)
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+
+
+def _string(buf: bytes, pos: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    if pos + n > len(buf):
+        raise ValueError("string past the end of its record")
+    return bytes(buf[pos : pos + n]).decode(), pos + n
+
+
+def _string_map(buf: bytes, pos: int) -> dict[str, str]:
+    (n,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    end, out = pos + n, {}
+    while pos < end:
+        k, pos = _string(buf, pos)
+        out[k], pos = _string(buf, pos)
+    return out
+
+
+def _decompress(compression: str, data: memoryview, size: int) -> bytes | memoryview:
+    if compression == "zstd":
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame  # a dependency of mcap; our writer uses zstd
+
+        return lz4.frame.decompress(data)
+    if compression == "":
+        return data
+    raise ValueError(f"unsupported chunk compression {compression!r}")
+
+
+def _scan(buf: bytes, rec: Recording, want: Callable[[str], bool] | None) -> list[tuple[str, list[bytes], list[int]]]:
+    """The messages of every channel whose topic ``want`` accepts (None: every channel), by topic,
+    each as (topic, [data], [log_time_ns]) in file order.  Sets ``rec.metadata`` and, for a
+    file cut short or damaged, ``rec.truncated`` and ``rec.problem``.
+
+    The MCAP records are walked by hand (opcode, length, fixed-offset fields): the ``mcap``
+    reader builds a Python object per message, which was most of the time of a read.
+    """
+    mv = memoryview(buf)
+    n = len(buf)
+    by_topic: dict[str, tuple[list[bytes], list[int]]] = {}
+    sinks: dict[int, tuple[list[bytes], list[int]] | None] = {}
+
+    def channel(body: memoryview) -> None:
+        (cid,) = _U16.unpack_from(body, 0)
+        topic, _ = _string(body, 4)
+        if want is not None and not want(topic):
+            sinks[cid] = None
+        else:
+            sinks[cid] = by_topic.setdefault(topic, ([], []))
+
+    def messages(recs: bytes | memoryview) -> None:
+        pos, end = 0, len(recs)
+        unpack_rec, unpack_msg = _REC.unpack_from, _MSG.unpack_from
+        get = sinks.get
+        while pos < end:
+            op, length = unpack_rec(recs, pos)
+            body = pos + 9
+            pos = body + length
+            if pos > end:
+                raise ValueError("a record runs past the end of its chunk")
+            if op == _OP_MESSAGE:
+                if length < 22:
+                    raise ValueError("a message record shorter than its header")
+                cid, _seq, log_time = unpack_msg(recs, body)
+                dst = get(cid)
+                if dst is not None:
+                    dst[0].append(recs[body + 22 : pos])
+                    dst[1].append(log_time)
+            elif op == _OP_CHANNEL:
+                channel(memoryview(recs)[body:pos])
+
+    if buf[:8] != _MAGIC:
+        rec.truncated, rec.problem = True, "not an MCAP file (no magic)"
+        return []
+    pos, complete = 8, False
     try:
-        reader = make_reader(f)
-        for md in reader.iter_metadata():
-            if md.name == "fleet":
-                rec.metadata = dict(md.metadata)
-        for item in reader.iter_messages(log_time_order=False):
-            yielded += 1
-            yield item
-        return
-    except Exception as e:  # a file cut short has no footer or summary
-        rec.truncated = True
+        while True:
+            if pos + 9 > n:
+                raise EOFError(f"cut short at byte {pos} of {n}")
+            op, length = _REC.unpack_from(buf, pos)
+            body = pos + 9
+            end = body + length
+            if end > n:
+                raise EOFError(f"cut short inside a record at byte {pos} of {n}")
+            if op == _OP_CHUNK:
+                (usize,) = _U64.unpack_from(buf, body + 16)
+                compression, p = _string(mv, body + 28)
+                (clen,) = _U64.unpack_from(buf, p)
+                if p + 8 + clen > end:
+                    raise ValueError("chunk data past the end of its record")
+                messages(_decompress(compression, mv[p + 8 : p + 8 + clen], usize))
+            elif op == _OP_MESSAGE:  # outside a chunk
+                messages(mv[pos:end])
+            elif op == _OP_CHANNEL:
+                channel(mv[body:end])
+            elif op == _OP_METADATA:
+                name, p = _string(mv, body)
+                if name == "fleet":
+                    rec.metadata = _string_map(mv, p)
+            elif op == _OP_FOOTER:
+                complete = buf[end : end + 8] == _MAGIC
+                if not complete:
+                    raise EOFError("no closing magic after the footer")
+                break
+            pos = end
+    except Exception as e:  # a file cut short, or a damaged record: keep what came before
         rec.problem = f"{type(e).__name__}: {e}"
-        if yielded:
-            return
-    # Re-read front to back and keep every complete chunk before the cut.
-    f.seek(0)
+    rec.truncated = not complete
+    return [(topic, datas, logs) for topic, (datas, logs) in by_topic.items() if datas]
+
+
+def _contract_topic(topic: str) -> tuple[str, str] | None:
+    """(robot, kind) of a contract channel's topic ``/<ns>/<robot>/pose|formation``, else None."""
+    parts = topic.strip("/").split("/")
+    if len(parts) < 3 or parts[-1] not in ("pose", "formation"):
+        return None
+    return parts[-2], parts[-1]
+
+
+def _decode(datas: list[bytes]) -> tuple[list[dict[str, Any]], list[int] | None]:
+    """The JSON objects of ``datas`` and, when some were not (dropped), the indices of those kept.
+
+    One orjson call on the messages joined into one JSON array; only if that fails (a
+    message that is not JSON) or does not give one object per message, one call each.
+    """
     try:
-        for item in NonSeekingReader(f).iter_messages(log_time_order=False):
-            yield item
-    except Exception as e:
-        rec.problem = f"cut short ({type(e).__name__})"
+        rows = orjson.loads(b"[" + b",".join(datas) + b"]")
+    except orjson.JSONDecodeError:
+        rows = None
+    if rows is not None and len(rows) == len(datas) and all(type(d) is dict for d in rows):
+        return rows, None
+    rows, kept = [], []
+    for i, data in enumerate(datas):
+        try:
+            d = orjson.loads(data)
+        except orjson.JSONDecodeError:
+            continue
+        if type(d) is dict:
+            rows.append(d)
+            kept.append(i)
+    return rows, kept
+
+
+def _columns(rows: list[dict[str, Any]], keys: tuple[str, ...], default: float | None) -> np.ndarray:
+    """A (len(keys), len(rows)) float array; a missing key is ``default`` (None: KeyError)."""
+    try:
+        flat = list(map(operator.itemgetter(*keys), rows))
+    except KeyError:
+        if default is None:
+            raise
+        flat = [tuple(d.get(k, default) for k in keys) for d in rows]
+    arr = np.array(flat, dtype=float).reshape(len(rows), len(keys))
+    return np.ascontiguousarray(arr.T)
+
+
+def _is_sorted(t: np.ndarray) -> bool:
+    return bool(np.all(t[1:] >= t[:-1]))
 
 
 def read(path: str | Path) -> Recording:
-    """Read a recording; tolerant of a file that was never finished (``truncated`` is then True)."""
+    """Read a recording; tolerant of a file that was never finished (``truncated`` is then True).
+
+    Per robot ``poses[robot]``: float arrays ``POSE_FIELDS`` and int64 ``log_time``; per
+    follower ``formations[follower]``: float arrays ``FORMATION_NUMERIC`` (a missing field is
+    NaN), ``leader`` and ``law`` of its first record, lists ``state`` and ``note``; both by
+    ``t`` (stable: records of one instant stay in file order).  A message that is not JSON
+    is skipped.
+    """
     rec = Recording(str(path))
-    pose_rows: dict[str, list[tuple[float, ...]]] = {}
-    pose_log: dict[str, list[int]] = {}
-    form_rows: dict[str, list[dict[str, Any]]] = {}
     with open(path, "rb") as f:
-        for _schema, channel, msg in _iter(f, rec):
-            parts = channel.topic.strip("/").split("/")
-            if len(parts) < 3 or parts[-1] not in ("pose", "formation"):
-                continue
-            robot, kind = parts[-2], parts[-1]
-            try:
-                d = orjson.loads(msg.data)
-            except orjson.JSONDecodeError:
-                continue
-            if kind == "pose":
-                pose_rows.setdefault(robot, []).append((d["t"], d["x"], d["y"], d["theta"], d["v"], d["w"]))
-                pose_log.setdefault(robot, []).append(msg.log_time)
-            else:
-                form_rows.setdefault(robot, []).append(d)
-    for robot, rows in pose_rows.items():
-        arr = np.array(rows, dtype=float)
-        order = np.argsort(arr[:, 0], kind="stable")
-        arr = arr[order]
-        rec.poses[robot] = {k: arr[:, i] for i, k in enumerate(messages.POSE_FIELDS)}
-        rec.poses[robot]["log_time"] = np.array(pose_log[robot], dtype=np.int64)[order]
-    for robot, rows in form_rows.items():
-        rows.sort(key=lambda d: d["t"])
-        out: dict[str, Any] = {}
-        nan = float("nan")
-        for k in messages.FORMATION_NUMERIC:
-            out[k] = np.fromiter((d.get(k, nan) for d in rows), dtype=float, count=len(rows))
+        buf = f.read()
+    pose_in: dict[str, list[tuple[list[bytes], list[int]]]] = {}
+    form_in: dict[str, list[list[bytes]]] = {}
+    for topic, datas, logs in _scan(buf, rec, want=lambda topic: _contract_topic(topic) is not None):
+        robot, kind = _contract_topic(topic)  # type: ignore[misc]
+        if kind == "pose":
+            pose_in.setdefault(robot, []).append((datas, logs))
+        else:
+            form_in.setdefault(robot, []).append(datas)
+    for robot, parts in pose_in.items():
+        # Channels of one robot (two namespaces, a recorder's reopened channel) in file order, as written.
+        datas = [d for ds, _ in parts for d in ds] if len(parts) > 1 else parts[0][0]
+        logs = [x for _, ls in parts for x in ls] if len(parts) > 1 else parts[0][1]
+        rows, kept = _decode(datas)
+        if not rows:
+            continue
+        cols = _columns(rows, messages.POSE_FIELDS, None)
+        log_time = np.array(logs if kept is None else [logs[i] for i in kept], dtype=np.int64)
+        if not _is_sorted(cols[0]):
+            order = np.argsort(cols[0], kind="stable")
+            cols, log_time = cols[:, order], log_time[order]
+        rec.poses[robot] = {k: cols[i] for i, k in enumerate(messages.POSE_FIELDS)}
+        rec.poses[robot]["log_time"] = log_time
+    for robot, parts in form_in.items():
+        rows, _ = _decode([d for ds in parts for d in ds] if len(parts) > 1 else parts[0])
+        if not rows:
+            continue
+        cols = _columns(rows, messages.FORMATION_NUMERIC, math.nan)
+        t = cols[messages.FORMATION_NUMERIC.index("t")]
+        if not _is_sorted(t):
+            order = np.argsort(t, kind="stable")
+            cols = cols[:, order]
+            rows = [rows[i] for i in order]
+        out: dict[str, Any] = {k: cols[i] for i, k in enumerate(messages.FORMATION_NUMERIC)}
         out["leader"] = rows[0]["leader"]
         out["law"] = rows[0].get("law", "li_xiao")
         out["state"] = [d.get("state", "ok") for d in rows]

@@ -9,9 +9,11 @@ import pytest
 from conftest import CONFIGS
 from fleet import record, report, scenario, sim
 from fleet.model import wrap_angle
+from fleet.record_memory import MemorySink
 
 
 def _run(path, tmp_path, duration=None, **over):
+    """A run recorded to MCAP and read back (the recording contract end to end)."""
     sc = scenario.load(path)
     if over:
         sc = sc.model_copy(update=over)
@@ -19,6 +21,15 @@ def _run(path, tmp_path, duration=None, **over):
     with record.McapWriter(out) as w:
         sim.Simulator(sc).run(duration=duration, sink=record.SimSink(w))
     return sc, record.read(out)
+
+
+def _run_in_memory(path, duration=None):
+    """A run's records as ``record.read`` gives them back, without the file: the paper cases' claims are
+    about the numbers (tests/test_record_memory.py holds the copy to the file's values)."""
+    sc = scenario.load(path)
+    sink = MemorySink()
+    sim.Simulator(sc).run(duration=duration, sink=sink)
+    return sc, sink.recording()
 
 
 @pytest.fixture(scope="module")
@@ -151,10 +162,10 @@ def test_report_reads_a_recording_cut_short(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def cases(tmp_path_factory):
+def cases():
     out = {}
     for n in (1, 2, 3, 4):
-        sc, rec = _run(CONFIGS / f"paper/case{n}.yaml", tmp_path_factory.mktemp(f"case{n}"))
+        sc, rec = _run_in_memory(CONFIGS / f"paper/case{n}.yaml")
         out[n] = (sc, report.follower_metrics(rec, "follower"), rec)
     return out
 
