@@ -33,6 +33,7 @@ from fleet.follower import control_step
 from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
 from fleet.model import follower_from_relative, relative_coordinates, unicycle_core, unicycle_step
 from fleet.ops import NumpyOps
+from fleet.safety import Neighbour
 from fleet.scenario import RelativeCfg, Scenario, SweepCfg
 
 # --------------------------------------------------------------------------- initial conditions
@@ -231,10 +232,15 @@ def _run(
                 b.v, b.w = b.motion.at(t)
                 continue
             lead, core = b.lead, b.core
+            nbs = (
+                [Neighbour(o.x, o.y, o.v * o.c, o.v * o.s, 0.0, False) for o in robots if o is not b]
+                if core.safe is not None
+                else []
+            )  # every other robot, exactly known (as in fleet sim)
             st = control_step(
                 NumpyOps, core.law, core.limits, core.offset.at(t),
                 (lead.x, lead.y, lead.s, lead.c, lead.th, lead.v, lead.w), (b.x, b.y, b.th),
-                b.v, b.w, dt,
+                b.v, b.w, dt, core.safe, nbs,
             )  # fmt: skip
             b.v, b.w = st.v, st.w
             lx, ly, eth = st.lx, st.ly, st.e_theta

@@ -7,7 +7,7 @@ The law comes from ``control.LAWS``, the one registry of law names.
 
 from __future__ import annotations
 
-from fleet import control, formation, motion, offset
+from fleet import control, formation, motion, offset, safety
 from fleet.follower import FollowerCore, LeaderCore
 from fleet.model import follower_from_relative, wrap_angle
 from fleet.scenario import ConstantMotionCfg, ControlCfg, OffsetCfg, Scenario, SegmentsMotionCfg
@@ -39,6 +39,43 @@ def build_motion(m: ConstantMotionCfg | SegmentsMotionCfg | None) -> motion.Moti
     )
 
 
+def top_speed(sc: Scenario) -> float:
+    """The fastest any robot of the scenario may drive [m/s]: a follower's v_max (and -v_min), a root's
+    largest |v| in its motion; how far a robot not heard from may have gone in a second."""
+    speeds = [0.1]
+    for r in sc.robots:
+        if r.leader is None:
+            m = r.motion
+            if m is None:
+                continue
+            speeds += [abs(m.v)] if m.kind == "constant" else [abs(seg.v) for seg in m.segments]
+        else:
+            lim = sc.control_of(r.name).limits
+            if lim.v_max is None:
+                return 2.0 * max(speeds + [1.0])  # an unlimited follower: no bound; assume a fast robot
+            speeds += [lim.v_max, abs(lim.v_min or 0.0)]
+    return max(speeds)
+
+
+def build_safety(sc: Scenario, name: str, period: float) -> safety.SafetyParams | None:
+    """Follower ``name``'s safety filter (None when its ``safety.enabled`` is false): the scenario's
+    section, its own actuator limits (a_max to brake with, w_max), one control period of latency."""
+    cfg = sc.safety_of(name)
+    if not cfg.enabled:
+        return None
+    lim = sc.control_of(name).limits
+    return safety.SafetyParams(
+        min_distance=cfg.min_distance,
+        sensing_radius=cfg.sensing_radius,
+        gain=cfg.gain,
+        a_brake=lim.a_max,
+        w_max=lim.w_max,
+        latency=period,
+        stale_after=sc.fleet.stale_after,
+        growth_speed=cfg.growth_speed if cfg.growth_speed is not None else top_speed(sc),
+    )
+
+
 def build_follower(sc: Scenario, name: str, start: float, period: float) -> FollowerCore:
     """Follower ``name``'s tick: its law, limits and offset; ``start`` [s] the run's t = 0 on the
     caller's clock, ``period`` [s] its nominal control period (rate limits act over it)."""
@@ -55,6 +92,7 @@ def build_follower(sc: Scenario, name: str, start: float, period: float) -> Foll
         sc.fleet.stale_after,
         sc.fleet.latency_compensation,
         leader=r.leader,
+        safe=build_safety(sc, name, period),
     )
 
 

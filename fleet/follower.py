@@ -26,9 +26,11 @@ in every engine.  The formation record it returns is ``messages.FormationRecord`
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+from fleet import safety
 from fleet.control import Command, ControlLaw, LawOut, Limits, lyapunov
 from fleet.messages import (
     LEADER_LOST,
@@ -60,12 +62,14 @@ class Tick(NamedTuple):
 
 class Step(NamedTuple):
     """``control_step``'s output (floats or arrays): eq. (1)'s ``lx``, ``ly`` [m; leader frame] and
-    ``e_theta`` [rad], the law's output ``law`` (before limits), and the command ``v``, ``w`` after limits."""
+    ``e_theta`` [rad], the law's output ``law`` (before limits), the safety filter's output ``safe``
+    (None when it is off), and the command ``v``, ``w`` after limits."""
 
     lx: Any
     ly: Any
     e_theta: Any
     law: LawOut
+    safe: safety.Filtered | None
     v: Any
     w: Any
 
@@ -80,20 +84,32 @@ def control_step(
     v_prev: Any,
     w_prev: Any,
     dt: float,
+    safe: safety.SafetyParams | None = None,
+    neighbours: Sequence[safety.Neighbour] = (),
 ) -> Step:
-    """Eq. (1), the law, the actuator limits, and the non-finite guard, for floats or arrays (``fleet.ops``).
+    """Eq. (1), the law, the safety filter, the actuator limits, and the non-finite guard, for floats
+    or arrays (``fleet.ops``).
 
     ``leader`` is (x, y, sin th, cos th, th, v, w) [m, m, -, -, rad, m/s, rad/s] (sin and cos passed
     in because the batch engine computes them once per robot and step); ``own`` is (x, y, th).
-    ``v_prev``, ``w_prev`` the command applied over the last ``dt`` [s], for rate limits.
-    A non-finite law output (an unbounded term) becomes a zero command, never a robot's input.
+    ``v_prev``, ``w_prev`` the command applied over the last ``dt`` [s], for rate limits and the
+    filter's braking.  ``safe`` the filter's parameters (None: off) and ``neighbours`` every other
+    robot the follower knows of (its leader among them).  A non-finite law output (an unbounded
+    term) becomes a zero command, never a robot's input.
     """
     xl, yl, sl, cl, thl, vl, wl = leader
     lx, ly, eth = relative_core(m, xl, yl, sl, cl, thl, own[0], own[1], own[2])
     o = law.core(m, lx, ly, eth, vl, wl, off)
-    v, w = limits.apply(o.v, o.w, v_prev, w_prev, dt, m)
+    good = m.isfinite(o.v) & m.isfinite(o.w)
+    v_law = m.where(good, o.v, 0.0)
+    w_law = m.where(good, o.w, 0.0)
+    f = None
+    if safe is not None:
+        f = safety.apply(m, safe, own[0], own[1], own[2], v_prev, v_law, w_law, dt, list(neighbours))
+        v_law, w_law = f.v, f.w
+    v, w = limits.apply(v_law, w_law, v_prev, w_prev, dt, m)
     good = m.isfinite(v) & m.isfinite(w)
-    return Step(lx, ly, eth, o, m.where(good, v, 0.0), m.where(good, w, 0.0))
+    return Step(lx, ly, eth, o, f, m.where(good, v, 0.0), m.where(good, w, 0.0))
 
 
 def extrapolate(p: PoseMsg, now: float) -> tuple[float, float, float]:
@@ -116,6 +132,7 @@ class FollowerCore:
     stale_after: float = 0.5
     latency_compensation: bool = True
     leader: str = ""
+    safe: safety.SafetyParams | None = None  # the safety filter (None: off, as in the paper's cases)
     v_prev: float = 0.0
     w_prev: float = 0.0
     last_now: float | None = None
@@ -128,10 +145,12 @@ class FollowerCore:
         leader_alive: bool = True,
         upstream_ok: bool = True,
         truth: tuple[PoseMsg, PoseMsg] | None = None,
+        neighbours: Sequence[PoseMsg] = (),
     ) -> Tick:
         """The tick at ``now``; ``truth`` (the simulator's true leader and own poses at ``now``), when the
         poses given are measured ones, makes the record carry the true errors (eq. 1, 26) while the law
-        acts on what was measured."""
+        acts on what was measured.  ``neighbours``: the latest pose of every other robot the follower
+        hears (its leader included), for the safety filter."""
         dt = self.period if self.last_now is None else min(max(now - self.last_now, 0.0), 2.0 * self.period)
         self.last_now = now
         if own is None or now - own.stamp > self.stale_after:
@@ -154,23 +173,46 @@ class FollowerCore:
         t = now - self.start
         off = self.offset.at(t)
         law = self.law
+        sp = self.safe
+        nbs = []
+        if sp is not None:
+            reach = sp.sensing_radius + sp.growth_speed * sp.stale_after + 1.0  # cheaper than the filter's own test
+            ox, oy = own_xyt[0], own_xyt[1]
+            for n in neighbours:
+                if abs(n.x - ox) < reach + sp.growth_speed * max(now - n.stamp, 0.0) and abs(n.y - oy) < reach + (
+                    sp.growth_speed * max(now - n.stamp, 0.0)
+                ):
+                    nbs.append(safety.neighbour_from_pose(sp, now, n.x, n.y, n.theta, n.v, n.w, n.stamp))
         st = control_step(
             ScalarOps, law, self.limits, off,
             (xl, yl, math.sin(thl), math.cos(thl), thl, leader.v, leader.w), own_xyt,
-            self.v_prev, self.w_prev, dt,
+            self.v_prev, self.w_prev, dt, sp, nbs,
         )  # fmt: skip
         v, w = (st.v, st.w) if state == OK else (0.0, 0.0)  # a failsafe stop ignores rate limits
         self.v_prev, self.w_prev = v, w
         o = st.law
+        f = st.safe
+        notes = [law.flag_note] if o.flag else []
+        if f is None:
+            v_safe, w_safe, d_min = o.v, o.w, -1.0
+        else:
+            v_safe, w_safe, d_min = f.v, f.w, f.d_min
+            if f.blocked:
+                notes.append(safety.BLOCKED)
+            elif f.acting:
+                notes.append(safety.ACTING)
+        v_max = self.limits.v_max
+        if v_max is not None and math.hypot(o.f1, o.f2) > v_max * (1.0 + 1e-9) + 1e-12:
+            notes.append(safety.SLOT_UNREACHABLE)  # the slot moves faster than the robot may drive
         if truth is None:
             lx, ly, eth, ex, ey = st.lx, st.ly, st.e_theta, o.ex, o.ey
         else:
             lt, ot = truth
             lx, ly, eth = relative_coordinates(lt.x, lt.y, lt.theta, ot.x, ot.y, ot.theta)
             ex, ey = off.lx_d - lx, off.ly_d - ly
-        note = law.flag_note if o.flag else ""  # type: ignore[attr-defined]
-        cmd = Command(o.v, o.w, ex, ey, eth, o.beta, lyapunov(ex, ey, eth), o.f1, o.f2, note)
-        return Tick(v, w, state, formation_record(t, lx, ly, off, cmd, v, w, self.leader, law.name, state))
+        cmd = Command(o.v, o.w, ex, ey, eth, o.beta, lyapunov(ex, ey, eth), o.f1, o.f2, ",".join(notes))
+        rec = formation_record(t, lx, ly, off, cmd, v_safe, w_safe, v, w, d_min, self.leader, law.name, state)
+        return Tick(v, w, state, rec)
 
 
 @dataclass(frozen=True, slots=True)

@@ -174,8 +174,10 @@ class FormationRecord(NamedTuple):
     """One follower's formation state at one instant (the recording contract's formation channel).
 
     Lengths [m; leader body frame], angles [rad], speeds [m/s], rates [rad/s].  ``v_law``/``w_law``
-    are the law's command before the actuator limits, ``v_cmd``/``w_cmd`` what the robot is told
-    (after the limits; zero in a failsafe).  ``FORMATION_DESC`` says what each field is.
+    are the law's command, ``v_safe``/``w_safe`` the safety filter's output (the law's when it is off),
+    ``v_cmd``/``w_cmd`` what the robot is told (after the limits; zero in a failsafe); ``d_min`` the
+    distance to the nearest robot the follower knows of (-1 with the filter off).
+    ``FORMATION_DESC`` says what each field is.
     """
 
     t: float
@@ -195,8 +197,11 @@ class FormationRecord(NamedTuple):
     f2: float
     v_law: float
     w_law: float
+    v_safe: float
+    w_safe: float
     v_cmd: float
     w_cmd: float
+    d_min: float
     leader: str
     law: str
     state: str
@@ -215,18 +220,22 @@ def formation_record(
     ly: float,
     off: Any,
     cmd: Any,
+    v_safe: float,
+    w_safe: float,
     v_cmd: float,
     w_cmd: float,
+    d_min: float,
     leader: str,
     law: str,
     state: str,
 ) -> FormationRecord:
     """The one builder: from eq. (1)'s (lx, ly), the desired offset ``off`` (``offset.DesiredOffset``,
-    eqs. 3-5) and the law's output ``cmd`` (``control.Command``), and what the robot is told."""
+    eqs. 3-5), the law's output ``cmd`` (``control.Command``, whose note becomes the record's), the
+    safety filter's output and what the robot is told."""
     ex, ey = cmd.ex, cmd.ey
     return FormationRecord(
         t, lx, ly, off.lx_d, off.ly_d, off.l, off.phi, ex, ey, math.hypot(ex, ey), cmd.e_theta, cmd.V,
-        cmd.beta, cmd.f1, cmd.f2, cmd.v, cmd.w, v_cmd, w_cmd, leader, law, state, cmd.note,
+        cmd.beta, cmd.f1, cmd.f2, cmd.v, cmd.w, v_safe, w_safe, v_cmd, w_cmd, d_min, leader, law, state, cmd.note,
     )  # fmt: skip
 
 
@@ -426,7 +435,7 @@ FORMATION_DESC = {
     "leader": "the leader's robot name",
     "law": "control law name",
     "state": "ok | leader_lost | upstream_lost | stale_pose | stopped",
-    "note": "law flag: eps when (42)'s eps rule fired, singular when a singularity was guarded, ref_stopped when the slot stood still",
+    "note": "comma-separated flags: the law's (eps when (42)'s eps rule fired, singular when a singularity was guarded, ref_stopped when the slot stood still) and the safety filter's (safety when it changed the speed, blocked when no safe speed reaches the slot, slot_unreachable when the slot moves faster than v_max)",
     "lx": "follower x in the leader's body frame, eq. (1) [m]",
     "ly": "follower y in the leader's body frame, eq. (1) [m]",
     "lx_d": "desired lx, eq. (3) [m]",
@@ -443,6 +452,9 @@ FORMATION_DESC = {
     "f2": "eq. (20) [m/s]",
     "v_law": "speed from the law, before limits [m/s]",
     "w_law": "turn rate from the law, before limits [rad/s]",
+    "v_safe": "speed after the safety filter, before limits [m/s] (v_law with the filter off)",
+    "w_safe": "turn rate after the safety filter, before limits [rad/s] (w_law with the filter off)",
+    "d_min": "distance to the nearest robot the follower knows of [m]; -1 with the filter off",
     "v_cmd": "speed commanded, after saturation [m/s]",
     "w_cmd": "turn rate commanded, after saturation [rad/s]",
 }

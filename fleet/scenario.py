@@ -318,6 +318,23 @@ class MavlinkCfg(MavlinkLinkCfg):
     )
 
 
+class SafetyCfg(_Strict):
+    """The safety filter (``fleet.safety``, docs/safety.md): every follower keeps ``min_distance`` from
+    every robot it knows of.  On by default; the paper's cases turn it off to reproduce the paper."""
+
+    enabled: bool = Field(True, description="run the safety filter after every follower's law")
+    min_distance: PosNum = Field(0.5, description="safety distance between robot centres [m]")
+    sensing_radius: PosNum = Field(5.0, description="robots farther than this are not considered [m]")
+    gain: PosNum = Field(
+        2.0, le=1000.0, description="barrier gain gamma [1/s]: a gap to min_distance closes at most at gamma * gap"
+    )
+    growth_speed: PosNum | None = Field(
+        None,
+        description="how fast a robot not heard from for fleet.stale_after may have moved [m/s]; default: the "
+        "fastest speed any robot of the scenario may drive (its v_max or its motion), at least 0.1",
+    )
+
+
 class RobotCfg(_Strict):
     """One robot: a root (with ``motion``) or a follower (with ``leader`` and ``offset``)."""
 
@@ -330,6 +347,9 @@ class RobotCfg(_Strict):
     control: ControlCfg | None = Field(
         None, description="followers only: overrides the scenario's control, key by key (see Scenario.control_of)"
     )
+    safety: SafetyCfg | None = Field(
+        None, description="followers only: overrides the scenario's safety section, key by key"
+    )
     backend: Backend | None = Field(
         None,
         description="what moves this robot: sim (sim_robot) or mavlink (an ArduPilot rover); default: the scenario's",
@@ -341,7 +361,7 @@ class RobotCfg(_Strict):
     @model_validator(mode="after")
     def _roles(self) -> RobotCfg:
         if self.leader is None:
-            for f in ("offset", "initial_relative", "control"):
+            for f in ("offset", "initial_relative", "control", "safety"):
                 if getattr(self, f) is not None:
                     raise ValueError(f"'{f}' applies only to a follower (a robot with a leader)")
         else:
@@ -425,6 +445,7 @@ class Scenario(_Strict):
     duration: PosNum = Field(60.0, description="run length [s]")
     record_every: int = Field(1, ge=1, description="record every n-th step (1 = every control step)")
     control: ControlCfg = ControlCfg()
+    safety: SafetyCfg = SafetyCfg()
     fleet: FleetCfg = FleetCfg()
     robots: list[RobotCfg] = Field(min_length=1)
     measurement: MeasurementCfg | None = Field(None, description="noise, delay, drops on what followers see")
@@ -472,6 +493,13 @@ class Scenario(_Strict):
         if r.control is None:
             return self.control
         return self.control.model_copy(update={k: getattr(r.control, k) for k in r.control.model_fields_set})
+
+    def safety_of(self, name: str) -> SafetyCfg:
+        """A follower's safety section: the scenario's, with the keys its own ``safety:`` sets put in their place."""
+        r = self.robot(name)
+        if r.safety is None:
+            return self.safety
+        return self.safety.model_copy(update={k: getattr(r.safety, k) for k in r.safety.model_fields_set})
 
 
 # --------------------------------------------------------------------------- transforms

@@ -137,8 +137,11 @@ class Simulator:
         meas = self.meas
         for k in range(n + 1):
             t = k * dt
-            if meas is not None:
-                for r in self.robots:
+            for r in self.robots:
+                # Every robot's pose message at t_k; a robot stepped below replaces its own with the (v, w)
+                # it applies from t_k, so later robots hear the leaders' new commands, as in `fleet up`.
+                r.msg = PoseMsg(t, r.x, r.y, r.theta, r.v, r.w, t)
+                if meas is not None:
                     meas.publish(r.name, t, r.x, r.y, r.theta, r.v, r.w)
             for r in self.robots:
                 if r.root is not None:
@@ -149,14 +152,17 @@ class Simulator:
                     continue
                 lead, core = r.lead, r.core
                 assert lead is not None and lead.msg is not None and core is not None
-                own = PoseMsg(t, r.x, r.y, r.theta, r.v, r.w, t)
+                own = r.msg
+                assert own is not None
+                # The safety filter hears every other robot (true poses, also under `measurement:`).
+                nbs = [o.msg for o in self.robots if o is not r and o.msg is not None] if core.safe else []
                 if meas is None:
-                    tick = core.step(t, lead.msg, own)
+                    tick = core.step(t, lead.msg, own, neighbours=nbs)
                 else:
                     # The tick acts on what the follower sees; the record keeps the true errors.
                     seen_l = PoseMsg(*meas.receive(r.name, lead.name))
                     seen_o = PoseMsg(*meas.receive(r.name, r.name))
-                    tick = core.step(t, seen_l, seen_o, truth=(lead.msg, own))
+                    tick = core.step(t, seen_l, seen_o, truth=(lead.msg, own), neighbours=nbs)
                 rec = tick.record
                 assert rec is not None  # the simulator always has both poses
                 v, w = tick.v, tick.w

@@ -95,17 +95,19 @@ def test_batch_agrees_with_fleet_sim_on_the_same_initial_conditions(law):
         s.run(sink=mem)
         for r in s.robots:
             bx, by, bth = (float(a[i]) for a in res.final_pose[r.name])
-            assert (bx, by, bth) == pytest.approx((r.x, r.y, r.theta), abs=1e-9)
+            # Same arithmetic; numpy's and libm's cos may differ in the last bit, and where the safety filter
+            # holds a robot at a bound that bit can decide which bound, so a sample may end 1e-8 m apart.
+            assert (bx, by, bth) == pytest.approx((r.x, r.y, r.theta), abs=1e-6)
         rec = mem.recording()
         for name in ("f1", "f2"):
             m = report.follower_metrics(rec, name)
             fb = res.followers[name]
             for key in ("final_err", "tail_err", "tail_max", "rms_err", "e_theta_tail", "peak_v", "peak_w", "min_gap"):
-                assert getattr(fb, key)[i] == pytest.approx(getattr(m, key), abs=1e-9), key
+                assert getattr(fb, key)[i] == pytest.approx(getattr(m, key), abs=1e-6), key
             if m.conv_time is None:
                 assert math.isnan(fb.conv_time[i])
             else:
-                assert fb.conv_time[i] == pytest.approx(m.conv_time, abs=1e-9)
+                assert fb.conv_time[i] == pytest.approx(m.conv_time, abs=1e-6)
 
 
 def test_sampled_starts_follow_the_ranges_and_the_seed():

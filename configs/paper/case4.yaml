@@ -17,6 +17,9 @@
 name: paper-case4
 step: 0.001        # s; the control law runs every step
 duration: 60.0     # s
+# The paper's cases run without the safety filter: they reproduce the paper, whose law has none
+# (so case 3 parks its follower 2 cm from its leader; with the filter on it stays at min_distance).
+safety: {enabled: false}
 control:
   law: li_xiao
   gains: {k1: 10.0, k2: 3.9, k3: 1.5}
