@@ -52,7 +52,7 @@ def top_speed(sc: Scenario) -> float:
         else:
             lim = sc.control_of(r.name).limits
             if lim.v_max is None:
-                return 2.0 * max(speeds + [1.0])  # an unlimited follower: no bound; assume a fast robot
+                return 2.0 * max([*speeds, 1.0])  # an unlimited follower: no bound; assume a fast robot
             speeds += [lim.v_max, abs(lim.v_min or 0.0)]
     return max(speeds)
 
