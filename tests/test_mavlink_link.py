@@ -490,3 +490,348 @@ def test_link_drives_the_emulator_process(tmp_path):
     assert pose.x > 0.5 and abs(pose.y) < 0.05 and pose.theta == pytest.approx(0.0, abs=1e-6)  # heading east
     lines = rec.read_text().splitlines()
     assert any('"SET_POSITION_TARGET_LOCAL_NED"' in ln and '"accepted"' in ln for ln in lines)
+
+
+# =========================================================================== the pure pieces, without sockets
+# Real pymavlink messages, packed by a sender and decoded by a parser as the reader thread gets them, and times
+# passed in: the state machine, the pose conversion and the commander's ACK/re-send rules on their own.
+
+ROVER = 1
+
+
+def _rx(msg, sysid=ROVER, compid=1):
+    """``msg`` as the link receives it: packed by system ``sysid`` / component ``compid``, then decoded."""
+    return mavlink.MAVLink(None, BRIDGE_SYSID, 191).decode(bytearray(msg.pack(mavlink.MAVLink(None, sysid, compid))))
+
+
+def _hb(mode, armed=True, sysid=ROVER, compid=1):
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    msg = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode, 4, 3
+    )
+    return _rx(msg, sysid, compid)
+
+
+def _ack(command, result, target_system=BRIDGE_SYSID):
+    return _rx(mavlink.MAVLink_command_ack_message(command, result, 0, 0, target_system, 191))
+
+
+def _text(text, severity=mavlink.MAV_SEVERITY_WARNING):
+    return _rx(mavlink.MAVLink_statustext_message(severity, text.encode()))
+
+
+def _state(**kw):
+    from fleet.rover_state import LinkState
+
+    s = LinkState("tcp:rover", BRIDGE_SYSID, heartbeat_timeout_s=2.0, **kw)
+    assert s.bind(_hb(GUIDED), 0.0).events == []
+    return s
+
+
+def _kinds(r):
+    return [e.kind for e in r.events]
+
+
+def test_state_a_lost_heartbeat_is_a_lost_link_and_the_next_restores_it():
+    s = _state()
+    assert s.check(1.9).events == [] and not s.link_lost
+    r = s.check(2.1)
+    assert _kinds(r) == ["link_lost"] and r.events[0].text == "tcp:rover: no HEARTBEAT for 2.0 s"
+    assert r.events[0].t == 2.1 and s.link_lost
+    assert s.check(3.0).events == []  # reported once
+    r = s.on_message(_hb(GUIDED), 3.5)
+    assert _kinds(r) == ["link_restored"] and not s.link_lost and s.last_heartbeat == 3.5
+    assert not r.send_hold  # no HOLD was owed
+
+
+def test_state_a_closed_connection_is_a_lost_link_at_once():
+    s = _state()
+    r = s.check(0.1, closed=True)
+    assert _kinds(r) == ["link_lost"] and "connection closed" in r.events[0].text
+
+
+def test_state_a_mode_change_by_someone_else_while_engaged_is_a_takeover():
+    s = _state()
+    s.expect_mode(GUIDED)
+    s.engaged_by_us()
+    r = s.on_message(_hb(MANUAL), 1.0)
+    assert _kinds(r) == ["takeover"] and "GUIDED -> MANUAL by someone else" in r.events[0].text
+    assert s.takeover and not s.engaged and s.mode == MANUAL
+    assert not s.may_hold()  # never fight it: no HOLD
+
+
+def test_state_our_own_mode_change_is_not_a_takeover_even_with_a_stale_heartbeat_in_flight():
+    s = _state()
+    s.engaged_by_us()
+    s.expect_mode(HOLD)
+    s.mode_accepted(HOLD, 1.0)  # the ACK said HOLD
+    assert s.on_message(_hb(GUIDED), 1.2).events == []  # sent before the change: ignored within the grace
+    assert s.mode == HOLD and not s.takeover
+    r = s.on_message(_hb(HOLD), 2.0)
+    assert r.events == [] and s.mode == HOLD and s.engaged and not s.takeover
+
+
+def test_state_a_disarm_by_someone_else_is_a_takeover_and_a_mode_change_while_not_engaged_is_reported_only():
+    s = _state()
+    s.engaged_by_us()
+    r = s.on_message(_hb(GUIDED, armed=False), 1.0)
+    assert _kinds(r) == ["takeover"] and "disarmed" in r.events[0].text and s.takeover
+    s2 = _state()
+    r = s2.on_message(_hb(MANUAL), 1.0)
+    assert _kinds(r) == ["mode"] and r.events[0].text == "mode GUIDED -> MANUAL" and not s2.takeover
+
+
+def test_state_other_systems_and_components_never_move_the_state():
+    s = _state()
+    s.engaged_by_us()
+    assert s.on_message(_hb(MANUAL, sysid=42), 1.0).events == []
+    assert s.on_message(_hb(MANUAL, compid=190), 1.0).events == []  # our vehicle's system, not its autopilot
+    assert s.on_message(_ack(mavlink.MAV_CMD_DO_SET_MODE, 0, target_system=255), 1.0).events == []  # a GCS's ACK
+    assert s.received_from_others == 1 and s.mode == GUIDED and s.engaged and s.last_heartbeat == 0.0
+    assert s.ack_since(mavlink.MAV_CMD_DO_SET_MODE, 0.0) is None
+
+
+def test_state_acks_answer_only_commands_sent_before_them_and_statustexts_are_kept_with_times():
+    s = _state()
+    s.on_message(_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_FAILED), 1.0)
+    assert s.ack_since(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mavlink.MAV_RESULT_FAILED
+    assert s.ack_since(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.1) is None  # an older ACK, not this send's
+    r = s.on_message(_text("PreArm: Need Position Estimate"), 2.0)
+    assert _kinds(r) == ["statustext"] and r.events[0].text == "PreArm: Need Position Estimate"
+    assert s.statustexts(2.0) == ["PreArm: Need Position Estimate"] and s.statustexts(2.1) == []
+
+
+def test_state_a_hold_sent_while_the_link_was_down_is_repeated_when_it_returns():
+    s = _state()
+    s.engaged_by_us()
+    s.check(3.0)
+    assert s.may_hold() and s.disengage_for_hold()  # lost: HOLD goes out without waiting, and is owed
+    r = s.on_message(_hb(GUIDED), 4.0)
+    assert _kinds(r) == ["link_restored"] and r.send_hold
+    s.check(7.0)
+    assert not s.on_message(_hb(GUIDED), 8.0).send_hold  # owed once
+
+
+def test_state_pose_messages_are_telemetry():
+    s = _state()
+    att = _rx(mavlink.MAVLink_attitude_message(1234, 0.0, 0.0, 0.5, 0.0, 0.0, 0.1))
+    r = s.on_message(att, 1.0)
+    assert r.telemetry and r.events == [] and s.telemetry.t_attitude == 1.0 and s.telemetry.boot_ms == 1234
+
+
+def test_pose_is_enu_about_the_origin_with_ned_heading_and_rates_converted():
+    from fleet.rover_pose import Telemetry, enu_pose
+
+    p_geo = geo.enu_to_geodetic(geo.ENU(3.0, 4.0, 0.0), HOME)
+    lat, lon = geo.deg_to_degrees_e7(p_geo.lat_deg), geo.deg_to_degrees_e7(p_geo.lon_deg)
+    yaw_ned = math.pi / 2  # facing east
+    gpi = _rx(mavlink.MAVLink_global_position_int_message(100, lat, lon, round(HOME.alt_m * 1000), 0, 0, 150, 0, 9000))
+    att = _rx(mavlink.MAVLink_attitude_message(120, 0.0, 0.0, yaw_ned, 0.0, 0.0, 0.2))
+    tel = Telemetry().with_message(gpi, 1.0)
+    assert tel is not None and enu_pose(tel, HOME) is None  # no heading yet
+    tel = tel.with_message(att, 1.01)
+    p = enu_pose(tel, HOME)
+    assert (p.x, p.y) == pytest.approx((3.0, 4.0), abs=0.02)
+    assert p.theta == pytest.approx(0.0, abs=1e-6) and p.w == pytest.approx(-0.2)  # NED clockwise -> ENU CCW (float32)
+    assert p.v == pytest.approx(1.5)  # GLOBAL_POSITION_INT's 150 cm/s east, along an east heading
+    assert (p.t, p.t_position, p.t_attitude, p.time_boot_ms) == (1.01, 1.0, 1.01, 120)
+    lpn = _rx(mavlink.MAVLink_local_position_ned_message(130, 0.0, 0.0, 0.0, 0.0, -0.5, 0.0))
+    assert enu_pose(tel.with_message(lpn, 1.02), HOME).v == pytest.approx(-0.5)  # LOCAL_POSITION_NED wins: reversing
+    no_fix = _rx(mavlink.MAVLink_global_position_int_message(100, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert enu_pose(tel.with_message(no_fix, 1.03), HOME) is None  # 0, 0 until the EKF has a position
+
+
+def test_ack_retry_resends_with_rising_confirmation_then_gives_up():
+    from fleet.rover_commander import AckRetry, Done, Send, Wait
+
+    r = AckRetry(mavlink.MAV_CMD_DO_SET_MODE, timeout_s=1.0, retries=2)
+    assert r.step(10.0, None) == Send(0)
+    assert r.step(10.5, None) == Wait(11.0)
+    assert r.step(10.9, (0, 9.0)) == Wait(11.0)  # an ACK from before the send answers an earlier command
+    assert r.step(11.0, None) == Send(1)
+    assert r.step(12.0, None) == Send(2)
+    assert r.step(12.5, None) == Wait(13.0)
+    assert r.step(13.0, None) == Done(None)
+
+
+def test_ack_retry_takes_the_first_ack_after_a_send():
+    from fleet.rover_commander import AckRetry, Done, Send
+
+    r = AckRetry(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout_s=1.0, retries=3)
+    assert r.step(0.0, None) == Send(0)
+    assert r.step(1.0, None) == Send(1)
+    assert r.step(1.2, (mavlink.MAV_RESULT_FAILED, 1.1)) == Done(mavlink.MAV_RESULT_FAILED)
+
+
+class _Autopilot:
+    """A scripted peer for ``Commander``: answers what it is sent straight into the ``LinkState``, dropping the
+    first ``lose`` commands (a lossy radio); ``refuse_arm`` answers arming with a reason and FAILED."""
+
+    def __init__(self, state, lose=0, refuse_arm=False):
+        self.state, self.lose, self.refuse_arm = state, lose, refuse_arm
+        self.sent = []
+
+    def send(self, msg):
+        self.sent.append(msg)
+        if msg.get_type() != "COMMAND_LONG":
+            return
+        if self.lose > 0:
+            self.lose -= 1
+            return
+        now = time.monotonic()
+        result = mavlink.MAV_RESULT_ACCEPTED
+        if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and self.refuse_arm:
+            self.state.on_message(_text("PreArm: Need Position Estimate"), now)
+            result = mavlink.MAV_RESULT_FAILED
+        self.state.on_message(_ack(msg.command, result), now)
+
+
+def _commander(**kw):
+    from fleet.rover_commander import Commander
+
+    state = _state()
+    ap = _Autopilot(state, **kw)
+    reports = []
+    c = Commander(state, threading.Condition(), ap.send, time.monotonic, lambda s: None, lambda k, t: reports.append(k))
+    c.ack_timeout_s = 0.02  # real waits, kept short
+    return c, state, ap, reports
+
+
+def test_commander_resends_a_lost_command_and_takes_the_ack_as_the_new_mode():
+    c, state, ap, _ = _commander(lose=2)
+    state.mode = MANUAL
+    c.set_mode(HOLD)
+    assert [m.confirmation for m in ap.sent] == [0, 1, 2] and state.mode == HOLD and state.expected_mode == HOLD
+    assert all(m.command == mavlink.MAV_CMD_DO_SET_MODE and m.param2 == HOLD for m in ap.sent)
+
+
+def test_commander_with_no_ack_at_all_raises_no_command_ack():
+    c, _, ap, _ = _commander(lose=100)
+    c.command_retries = 1
+    with pytest.raises(CommandRefused, match="mode HOLD refused: no COMMAND_ACK"):
+        c.set_mode(HOLD)
+    assert len(ap.sent) == 2
+
+
+def test_commander_engage_reports_the_refusal_reason_then_gives_up():
+    c, state, _, _ = _commander(refuse_arm=True)
+    state.armed = False
+    lines = []
+    with pytest.raises(CommandRefused) as ei:
+        c.engage(timeout_s=0.0, retry_every_s=1.0, progress=lines.append)
+    assert ei.value.result == mavlink.MAV_RESULT_FAILED and ei.value.reasons == ["PreArm: Need Position Estimate"]
+    assert len(lines) == 1 and "PreArm: Need Position Estimate" in lines[0] and not state.engaged
+
+
+def test_commander_sends_targets_only_while_engaged_and_stops_with_zero_then_hold():
+    c, state, ap, reports = _commander()
+    assert not c.send_velocity(1.0, 0.5) and ap.sent == []
+    state.armed = False
+    c.engage(timeout_s=1.0, retry_every_s=1.0, progress=None)  # GUIDED already: arm only
+    assert state.engaged and [m.command for m in ap.sent] == [mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert c.send_velocity(1.0, 0.5)
+    t = ap.sent[-1]
+    assert t.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and (t.vx, t.yaw_rate) == (1.0, -0.5)  # ENU -> NED
+    c.stop_and_hold("test")
+    zero, hold = ap.sent[-2:]
+    assert (zero.vx, zero.yaw_rate) == (0.0, 0.0) and hold.param2 == HOLD
+    assert state.mode == HOLD and not state.engaged and reports == ["stopped"]
+    c.stop_and_hold("again")  # not engaged: nothing
+    assert reports == ["stopped"] and not c.send_velocity(1.0, 0.0)
+
+
+def test_commander_after_a_takeover_sends_nothing_not_even_hold():
+    c, state, ap, reports = _commander()
+    c.engage(timeout_s=1.0, retry_every_s=1.0, progress=None)
+    n = len(ap.sent)
+    state.on_message(_hb(MANUAL), 5.0)
+    c.stop_and_hold("bridge stopping")
+    assert len(ap.sent) == n and reports == [] and state.takeover
+
+
+def test_streamer_step_rules():
+    from fleet.rover_commander import streamer_step
+
+    assert streamer_step(1.0, 0.8, 0.5, takeover=False, link_lost=False) == "send"
+    assert streamer_step(1.4, 0.8, 0.5, takeover=False, link_lost=False) == "stale"
+    assert streamer_step(1.0, 0.8, 0.5, takeover=False, link_lost=True) == "link_lost"
+    assert streamer_step(1.4, 0.8, 0.5, takeover=True, link_lost=True) == "stand_down"  # never fight: no HOLD
+
+
+# --------------------------------------------------------------------------- the bridge's drive rules
+
+
+def _snap(mode=HOLD, armed=True, link_lost=False, takeover=False, engaged=False):
+    from fleet.mavlink_link import LinkSnapshot
+
+    return LinkSnapshot(mode, armed, link_lost, takeover, engaged)
+
+
+def test_bridge_resumes_only_a_rover_armed_in_the_hold_it_left():
+    from fleet.agents.mavlink_bridge import resume_verdict, stand_down_text
+
+    assert resume_verdict(_snap()) == "guided"
+    assert resume_verdict(_snap(link_lost=True)) == "wait"
+    assert resume_verdict(_snap(takeover=True)) == "wait"
+    assert resume_verdict(_snap(mode=MANUAL)) == "stand_down"
+    assert resume_verdict(_snap(armed=False)) == "stand_down"
+    assert "in HOLD, disarmed since the bridge stopped it" in stand_down_text(_snap(armed=False))
+
+
+def test_bridge_drive_rules_halt_once_resume_at_most_every_reengage_period_and_resend():
+    from fleet.agents.mavlink_bridge import DriveRules
+
+    r = DriveRules(send_period_s=0.1, reengage_every_s=2.0, cmd_timeout_s=0.5)
+    assert r.plan(0.0, have_cmd=True, run_stopped=False, streamer_state="idle") == "set"
+    assert r.plan(0.05, have_cmd=False, run_stopped=False, streamer_state="streaming") == "none"
+    assert r.plan(0.1, have_cmd=False, run_stopped=False, streamer_state="streaming") == "tick"
+    assert r.plan(1.0, have_cmd=True, run_stopped=False, streamer_state="stopped") == "resume"
+    assert r.plan(2.9, have_cmd=True, run_stopped=False, streamer_state="stopped") == "set"  # too soon again
+    assert r.plan(3.0, have_cmd=True, run_stopped=False, streamer_state="stopped") == "resume"
+    assert r.plan(3.1, have_cmd=True, run_stopped=True, streamer_state="streaming") == "halt"
+    assert r.plan(3.2, have_cmd=True, run_stopped=True, streamer_state="stopped") == "none"  # halted for good
+
+
+def test_bridge_status_follows_the_streamer():
+    from fleet.agents.mavlink_bridge import DriveRules
+
+    r = DriveRules(send_period_s=0.05, cmd_timeout_s=0.5)
+    assert r.after("streaming", "stopped", _snap(), "ok").state == "stale"
+    assert r.after("streaming", "stopped", _snap(link_lost=True), "ok").state == "link_lost"
+    assert r.after("idle", "streaming", _snap(), "idle").state == "ok"
+    assert r.after("streaming", "streaming", _snap(), "ok") is None
+    assert r.after("streaming", "streaming", _snap(takeover=True), "takeover") is None
+    assert r.after("streaming", "standing_down", _snap(takeover=True), "ok").state == "takeover"
+    r.halted = True
+    assert r.after("streaming", "stopped", _snap(), "stopped") is None  # the run's stop order said why
+
+
+def test_bridge_pose_gate_publishes_once_per_telemetry_cycle():
+    from fleet.agents.mavlink_bridge import PoseGate
+    from fleet.rover_pose import RoverPose
+
+    def pose(t_pos, t_att):
+        return RoverPose(max(t_pos, t_att), 0.0, 0.0, 0.0, 0.0, 0.0, 0, t_pos, t_att)
+
+    g = PoseGate(wait_s=0.06)
+    assert not g.offer(None)
+    assert g.offer(pose(1.0, 1.0))
+    assert not g.offer(pose(1.0, 1.04))  # no new position
+    assert not g.offer(pose(1.04, 1.0))  # a new position, the attitude not yet
+    assert g.offer(pose(1.04, 1.04))
+    assert g.offer(pose(1.1, 1.04))  # attitude stopped: a position alone once wait_s has passed
+
+
+def test_bridge_command_intake_keeps_the_newest_clipped_command_and_drops_bad_ones():
+    from fleet import messages
+    from fleet.agents.mavlink_bridge import CommandIntake
+
+    c = CommandIntake(v_max_m_s=2.0, w_max_rad_s=1.0)
+    cmds = [
+        (10.0, messages.encode_cmd(1.0, 0.0, 9_000_000_000, 9_900_000_000)),
+        (10.1, b"{not json"),
+        (10.2, messages.encode_cmd(3.0, -2.0, 10_000_000_000, 9_900_000_000)),  # answers the same leader pose
+    ]
+    assert c.take(cmds) == (2.0, -1.0)
+    assert c.bad == 1 and c.latencies_ms == pytest.approx([100.0])
+    assert c.take([]) is None

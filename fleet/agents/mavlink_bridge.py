@@ -28,13 +28,24 @@ import logging
 import math
 import sys
 import time
-from typing import Any
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 from fleet import geo, messages, transport
 from fleet.agents.common import AgentConfig, Runtime, cli
 from fleet.build import initial_poses
 from fleet.clock import ns
-from fleet.mavlink_link import CommandRefused, LinkError, LinkEvent, NoHeartbeat, RoverLink, VelocityStreamer
+from fleet.mavlink_link import (
+    CommandRefused,
+    LinkError,
+    LinkEvent,
+    LinkSnapshot,
+    NoHeartbeat,
+    RoverLink,
+    RoverPose,
+    VelocityStreamer,
+)
 from fleet.mavproto import HOLD, load_signing_key, mode_name
 
 log = logging.getLogger("mavlink_bridge")
@@ -52,6 +63,200 @@ class _Leave(Exception):
 def clip_command(v_m_s: float, w_rad_s: float, v_max_m_s: float, w_max_rad_s: float) -> tuple[float, float]:
     """(v [m/s], w [rad/s; ENU CCW]) clipped to the rover's |v| <= WP_SPEED and |w| <= ATC_STR_RAT_MAX."""
     return max(-v_max_m_s, min(v_max_m_s, v_m_s)), max(-w_max_rad_s, min(w_max_rad_s, w_rad_s))
+
+
+# --------------------------------------------------------------------------- settings
+
+
+@dataclass(frozen=True)
+class BridgeSettings:
+    """One bridge's settings, from the scenario (its robot's ``mavlink`` section over the top-level one).
+
+    Rates [Hz], times [s]; ``v_max_m_s`` is WP_SPEED, ``w_max_rad_s`` ATC_STR_RAT_MAX in rad/s.
+    """
+
+    name: str
+    url: str
+    origin: geo.Geodetic
+    signing_key: bytes | None
+    source_system: int
+    baud: int
+    connect_timeout_s: float
+    arm_timeout_s: float
+    stream_rate_hz: float
+    send_rate_hz: float
+    v_max_m_s: float
+    w_max_rad_s: float
+    cmd_timeout_s: float
+    robot_rate_hz: float
+    status_rate_hz: float
+
+    @classmethod
+    def from_config(cls, ac: AgentConfig) -> BridgeSettings:
+        """``ValueError`` (exit 2) for a signing key that cannot be read."""
+        sc, name = ac.scenario, ac.name
+        m = sc.mavlink_of(name)
+        url = ac.url or m.url
+        assert url is not None and sc.mavlink is not None and sc.mavlink.origin is not None  # scenario.parse checked
+        o = sc.mavlink.origin
+        try:
+            key = load_signing_key(m.signing_key_file, m.signing_key_env)
+        except OSError as e:
+            raise ValueError(f"robot {name!r}: signing_key_file {m.signing_key_file}: {e.strerror or e}") from None
+        if m.signing_key_env is not None and key is None:
+            raise ValueError(f"robot {name!r}: signing_key_env {m.signing_key_env} is not set (or empty)")
+        fc = sc.fleet
+        return cls(
+            name=name,
+            url=url,
+            origin=geo.Geodetic(o.lat, o.lon, o.alt),
+            signing_key=key,
+            source_system=m.source_system,
+            baud=m.baud,
+            connect_timeout_s=m.connect_timeout,
+            arm_timeout_s=m.arm_timeout,
+            stream_rate_hz=m.stream_rate_hz,
+            send_rate_hz=m.send_rate_hz,
+            v_max_m_s=m.wp_speed,
+            w_max_rad_s=math.radians(m.turn_rate_max),
+            cmd_timeout_s=fc.cmd_timeout,
+            robot_rate_hz=fc.robot_rate_hz,
+            status_rate_hz=fc.status_rate_hz,
+        )
+
+
+# --------------------------------------------------------------------------- pure pieces of the drive loop
+
+
+@dataclass
+class CommandIntake:
+    """``cmd_vel`` payloads -> the newest command, clipped to the rover's limits (pure: fed arrival times).
+
+    Malformed payloads are counted in ``bad`` and never acted on; ``latencies_ms`` gets, once per leader
+    pose answered, the time [ms] from that pose's stamp to the command's arrival (both wall clock).
+    """
+
+    v_max_m_s: float
+    w_max_rad_s: float
+    bad: int = 0
+    latencies_ms: list[float] = field(default_factory=list)
+    _last_src: float | None = None
+
+    def take(self, received: Iterable[tuple[float, bytes]]) -> tuple[float, float] | None:
+        """The newest valid (v [m/s], w [rad/s]) of ``received`` ((arrival [s since the epoch], payload)), or None."""
+        cmd = None
+        for recv, data in received:
+            try:
+                msg = messages.decode_cmd(data)
+            except messages.MessageError:
+                self.bad += 1
+                continue
+            cmd = clip_command(msg.v, msg.w, self.v_max_m_s, self.w_max_rad_s)
+            src = msg.src_stamp
+            if src is not None and src != self._last_src:
+                self.latencies_ms.append((recv - src) * 1e3)
+                self._last_src = src
+        return cmd
+
+
+@dataclass
+class PoseGate:
+    """Publish once per telemetry cycle: when a new GLOBAL_POSITION_INT and a new ATTITUDE have both come
+    since the last pose (so position and heading are of about one instant), or a new position alone once
+    ``wait_s`` [s] has passed (an ATTITUDE stream that stopped must not freeze the pose)."""
+
+    wait_s: float
+    last: RoverPose | None = None
+
+    def offer(self, p: RoverPose | None) -> bool:
+        """Whether to publish ``p``; remembers it if so."""
+        if p is None:
+            return False
+        last = self.last
+        if last is not None and (
+            p.t_position == last.t_position
+            or (p.t_attitude == last.t_attitude and p.t_position - last.t_position < self.wait_s)
+        ):
+            return False
+        self.last = p
+        return True
+
+
+class Status(NamedTuple):
+    """A state for ``<ns>/<robot>/status/robot``: ``state``, ``text`` for a person, ``warn`` to log it as a warning."""
+
+    state: str
+    text: str
+    warn: bool = False
+
+
+def resume_verdict(s: LinkSnapshot) -> str:
+    """Commands came back after the bridge's own stop (stale or lost link): ``wait`` (link still down, or a
+    takeover already), ``stand_down`` (not in the armed HOLD the bridge left: someone else has it, for good),
+    or ``guided`` (GUIDED again)."""
+    if s.link_lost or s.takeover:
+        return "wait"
+    if s.mode != HOLD or not s.armed:
+        return "stand_down"
+    return "guided"
+
+
+def stand_down_text(s: LinkSnapshot) -> str:
+    return (
+        f"the rover is in {mode_name(s.mode or 0)}{'' if s.armed else ', disarmed'} since the bridge "
+        "stopped it; someone else has it: the bridge will not take it back"
+    )
+
+
+@dataclass
+class DriveRules:
+    """The drive loop's decisions, pure (times [s] on the monotonic clock passed in).
+
+    Each pass: ``plan`` says what to do with the streamer (``halt`` for the run's stop order, once;
+    ``resume`` then set, when commands come back to a stopped streamer, at most every ``reengage_every_s``;
+    ``set`` a new command; ``tick`` to re-send at least every ``send_period_s``; or ``none``), then
+    ``after`` says which status the streamer's new state calls for.
+    """
+
+    send_period_s: float
+    reengage_every_s: float = REENGAGE_EVERY_S
+    cmd_timeout_s: float = 0.5
+    halted: bool = False
+    last_send: float = -math.inf
+    next_resume: float = 0.0
+
+    def plan(self, now: float, have_cmd: bool, run_stopped: bool, streamer_state: str) -> str:
+        if self.halted:
+            return "none"
+        if run_stopped:
+            self.halted = True
+            return "halt"
+        if have_cmd:
+            self.last_send = now
+            if streamer_state == "stopped" and now >= self.next_resume:
+                self.next_resume = now + self.reengage_every_s
+                return "resume"
+            return "set"
+        if now - self.last_send >= self.send_period_s:
+            self.last_send = now
+            return "tick"
+        return "none"
+
+    def after(self, was: str, state: str, link: LinkSnapshot, current: str) -> Status | None:
+        """The status for the streamer going from ``was`` to ``state`` this pass, with the bridge's status
+        ``current``; None to keep it.  ``stale`` is a stop for want of commands (counted as timed out)."""
+        if was == "streaming" and state == "stopped" and not self.halted:
+            if link.link_lost:
+                return Status("link_lost", "no heartbeat: zero velocity, then HOLD", True)
+            return Status("stale", f"no command for {self.cmd_timeout_s:g} s: zero velocity, then HOLD")
+        if state == "streaming" and current != "ok" and not link.takeover:
+            return Status("ok", "driving")
+        if state == "standing_down" and current != "takeover":
+            return Status("takeover", "someone else has the rover; the bridge sends nothing", True)
+        return None
+
+
+# --------------------------------------------------------------------------- I/O
 
 
 class _Status:
@@ -84,8 +289,10 @@ class _Status:
         if changed or time.monotonic() >= self.next:
             self.next = time.monotonic() + self.period
             mode = armed = None
-            if link is not None and link.mode is not None:
-                mode, armed = mode_name(link.mode), link.armed
+            if link is not None:
+                s = link.snapshot()
+                if s.mode is not None:
+                    mode, armed = mode_name(s.mode), s.armed
             self.pub.put(
                 messages.encode_robot_status(
                     messages.RobotStatus(
@@ -95,7 +302,7 @@ class _Status:
             )
 
 
-def _connect(make_link: Any, timeout_s: float, rt: Runtime, status: _Status) -> RoverLink:
+def _connect(make_link: Callable[[], RoverLink], timeout_s: float, rt: Runtime, status: _Status) -> RoverLink:
     """A connected link, retrying while nothing answers (the autopilot may still be booting)."""
     deadline = time.monotonic() + timeout_s
     tries = 0
@@ -117,248 +324,239 @@ def _connect(make_link: Any, timeout_s: float, rt: Runtime, status: _Status) -> 
             rt.wake.wait(RETRY_CONNECT_S)
 
 
-def main(cfg: AgentConfig) -> int:
-    if not logging.getLogger().handlers:
-        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    sc, name, clock = cfg.scenario, cfg.name, cfg.clock
-    fc = sc.fleet
-    m = sc.mavlink_of(name)
-    url = cfg.url or m.url
-    assert url is not None and sc.mavlink is not None and sc.mavlink.origin is not None  # scenario.parse checked
-    o = sc.mavlink.origin
-    origin = geo.Geodetic(o.lat, o.lon, o.alt)
-    try:
-        key = load_signing_key(m.signing_key_file, m.signing_key_env)
-    except OSError as e:
-        raise ValueError(f"robot {name!r}: signing_key_file {m.signing_key_file}: {e.strerror or e}") from None
-    if m.signing_key_env is not None and key is None:
-        raise ValueError(f"robot {name!r}: signing_key_env {m.signing_key_env} is not set (or empty)")
-    v_max, w_max = m.wp_speed, math.radians(m.turn_rate_max)
-    rt = Runtime(cfg)
-    keys = rt.keys
-    wake = rt.wake
-    inbox: collections.deque[tuple[float, bytes]] = collections.deque()
-    events: collections.deque[LinkEvent] = collections.deque()
+class _Bridge:
+    """One bridge's I/O: the Zenoh publishers, the link and the streamer, wired to the pure rules above.
 
-    def on_cmd(sample: Any) -> None:  # tiny: stamp and queue
-        inbox.append((clock.now(), sample.payload.to_bytes()))
-        wake.set()
+    The subscriber and the link's reader thread only queue (``inbox``, ``events``) and set ``rt.wake``;
+    everything else happens on the main thread, in ``start_up``, ``drive`` and ``shut_down``.
+    """
 
-    def on_event(ev: LinkEvent) -> None:  # reader thread: queue for the main loop
-        events.append(ev)
-        wake.set()
+    def __init__(self, cfg: AgentConfig, bs: BridgeSettings, rt: Runtime, session: Any) -> None:
+        self.cfg, self.bs, self.rt = cfg, bs, rt
+        self.clock = cfg.clock
+        self.inbox: collections.deque[tuple[float, bytes]] = collections.deque()
+        self.events: collections.deque[LinkEvent] = collections.deque()
+        self.intake = CommandIntake(bs.v_max_m_s, bs.w_max_rad_s)
+        self.stats: dict[str, Any] = {"published": 0, "targets_sent": 0, "timed_out": 0, "resumed": 0, "takeovers": 0}
+        keys = rt.keys
+        self.session = session
+        self.run_subs = rt.subscribe_run(session)
+        self.sub = session.declare_subscriber(keys.cmd_vel(bs.name), self._on_cmd)
+        self.pub = session.declare_publisher(keys.pose(bs.name), express=True)
+        self.status = _Status(session.declare_publisher(keys.robot_status(bs.name)), bs.name, bs.url, bs.status_rate_hz)
+        self.link: RoverLink | None = None
+        self.streamer: VelocityStreamer | None = None
+        self.token: Any = None
+        self.start: float | None = None
 
-    def make_link() -> RoverLink:
+    # callbacks on other threads: tiny, stamp and queue
+
+    def _on_cmd(self, sample: Any) -> None:
+        self.inbox.append((self.clock.now(), sample.payload.to_bytes()))
+        self.rt.wake.set()
+
+    def _on_event(self, ev: LinkEvent) -> None:
+        self.events.append(ev)
+        self.rt.wake.set()
+
+    def _make_link(self) -> RoverLink:
+        bs = self.bs
         return RoverLink(
-            url,
-            origin,
-            source_system=m.source_system,
-            baud=m.baud,
-            signing_key=key,
-            on_event=on_event,
-            on_telemetry=wake.set,  # publish a new pose at once
+            bs.url,
+            bs.origin,
+            source_system=bs.source_system,
+            baud=bs.baud,
+            signing_key=bs.signing_key,
+            on_event=self._on_event,
+            on_telemetry=self.rt.wake.set,  # publish a new pose at once
             tcp_retries=0,  # our own loop retries, and keeps noticing signals meanwhile
         )
 
-    def mono_to_wall(t_mono: float) -> float:
-        return t_mono + (clock.now() - time.monotonic())
+    def _new_streamer(self, link: RoverLink) -> VelocityStreamer:
+        return VelocityStreamer(link, rate_hz=self.bs.send_rate_hz, stale_after_s=self.bs.cmd_timeout_s)
 
-    stats: dict[str, Any] = {
-        "published": 0, "targets_sent": 0, "timed_out": 0, "resumed": 0, "takeovers": 0, "bad_cmd": 0,
-    }  # fmt: skip
-    latencies_ms: list[float] = []
-    with transport.open_session(cfg.conf, f"for mavlink_bridge {name}") as s:
-        run_subs = rt.subscribe_run(s)
-        sub = s.declare_subscriber(keys.cmd_vel(name), on_cmd)
-        pub = s.declare_publisher(keys.pose(name), express=True)
-        status = _Status(s.declare_publisher(keys.robot_status(name)), name, url, fc.status_rate_hz)
-        link: RoverLink | None = None
-        streamer: VelocityStreamer | None = None
-        token = None
-        start = None
-        last_pose = None
-        try:
-            status.set("connecting", url)
-            link = _connect(make_link, m.connect_timeout, rt, status)
-            status.set("connected", f"sys {link.target_system} on {url}", link)
-            link.request_streams(m.stream_rate_hz)
+    # phases
 
-            t_arm = time.monotonic()
+    def start_up(self) -> RoverLink:
+        """Connect, ask for the streams, GUIDED and arm, first pose, then the liveliness token ("ready")."""
+        bs, status = self.bs, self.status
+        status.set("connecting", bs.url)
+        link = self.link = _connect(self._make_link, bs.connect_timeout_s, self.rt, status)
+        status.set("connected", f"sys {link.target_system} on {bs.url}", link)
+        link.request_streams(bs.stream_rate_hz)
+        t_arm = time.monotonic()
 
-            def progress(text: str) -> None:
-                # engage() says "waiting for the autopilot (12 s): <reason>"; the status keeps the reason as its
-                # text and the seconds apart, so a display can show each new reason once.
-                head, sep, reason = text.partition("): ")
-                waited = round(time.monotonic() - t_arm, 1)
-                status.set("arming", reason if sep and head.startswith("waiting") else text, link, elapsed_s=waited)
-                if not rt.check():
-                    raise _Leave
+        def progress(text: str) -> None:
+            # engage() says "waiting for the autopilot (12 s): <reason>"; the status keeps the reason as its
+            # text and the seconds apart, so a display can show each new reason once.
+            head, sep, reason = text.partition("): ")
+            waited = round(time.monotonic() - t_arm, 1)
+            status.set("arming", reason if sep and head.startswith("waiting") else text, link, elapsed_s=waited)
+            if not self.rt.check():
+                raise _Leave
 
-            status.set("arming", f"GUIDED and arm (up to {m.arm_timeout:g} s)", link)
-            link.engage(timeout_s=m.arm_timeout, progress=progress)
-            # Armed means the EKF has a position, so the streams asked for above must be flowing by now;
-            # a rover that sends none would otherwise sit "ready" while its followers see no pose.
-            link.wait_pose(POSE_WAIT_S)
-            status.set("ready", "GUIDED and armed; waiting for the run's start", link)
-            token = s.liveliness().declare_token(keys.alive(name, "mavlink_bridge"))
-            start = rt.wait_start()
-            if start is None:
-                return 0
-            streamer = VelocityStreamer(link, rate_hz=m.send_rate_hz, stale_after_s=fc.cmd_timeout)
-            wait_s = min(1.0 / fc.robot_rate_hz, 1.0 / m.send_rate_hz)
-            send_period = 1.0 / m.send_rate_hz
-            stale_s = 1.5 / m.stream_rate_hz
-            last_send = -math.inf
-            next_resume = 0.0
-            halted = False
-            last_src = None
-            warned_start = False
-            clock.sleep_until(start)
-            inbox.clear()  # nothing before the start counts
-            status.set("idle", "waiting for the first command", link)
-            while rt.check():
-                wake.wait(wait_s)
-                wake.clear()
-                mono = time.monotonic()
-                cmd = None
-                while inbox:
-                    recv, data = inbox.popleft()
-                    try:
-                        msg = messages.decode_cmd(data)
-                    except messages.MessageError:
-                        stats["bad_cmd"] += 1  # counted and dropped, never acted on
-                        continue
-                    cmd = clip_command(msg.v, msg.w, v_max, w_max)
-                    src = msg.src_stamp
-                    if src is not None and src != last_src:
-                        latencies_ms.append((recv - src) * 1e3)
-                        last_src = src
-                while events:
-                    ev = events.popleft()
-                    if ev.kind == "takeover":
-                        stats["takeovers"] += 1
-                        status.set("takeover", ev.text, link, warn=True)
-                    elif ev.kind in ("link_lost", "link_restored", "statustext", "streams"):
-                        log.info("%s: %s: %s", name, ev.kind, ev.text)
+        status.set("arming", f"GUIDED and arm (up to {bs.arm_timeout_s:g} s)", link)
+        link.engage(timeout_s=bs.arm_timeout_s, progress=progress)
+        # Armed means the EKF has a position, so the streams asked for above must be flowing by now;
+        # a rover that sends none would otherwise sit "ready" while its followers see no pose.
+        link.wait_pose(POSE_WAIT_S)
+        status.set("ready", "GUIDED and armed; waiting for the run's start", link)
+        self.token = self.session.liveliness().declare_token(self.rt.keys.alive(bs.name, "mavlink_bridge"))
+        return link
+
+    def drive(self, link: RoverLink, start: float) -> None:
+        """From the run's start until told to leave: commands to targets, telemetry to poses."""
+        bs, rt, status, stats = self.bs, self.rt, self.status, self.stats
+        streamer = self.streamer = self._new_streamer(link)
+        rules = DriveRules(1.0 / bs.send_rate_hz, REENGAGE_EVERY_S, bs.cmd_timeout_s)
+        gate = PoseGate(1.5 / bs.stream_rate_hz)
+        wait_s = min(1.0 / bs.robot_rate_hz, 1.0 / bs.send_rate_hz)
+        warned_start = False
+        self.clock.sleep_until(start)
+        self.inbox.clear()  # nothing before the start counts
+        status.set("idle", "waiting for the first command", link)
+        while rt.check():
+            rt.wake.wait(wait_s)
+            rt.wake.clear()
+            mono = time.monotonic()
+            cmd = self.intake.take(self._drain(self.inbox))
+            for ev in self._drain(self.events):
+                if ev.kind == "takeover":
+                    stats["takeovers"] += 1
+                    status.set("takeover", ev.text, link, warn=True)
+                elif ev.kind in ("link_lost", "link_restored", "statustext", "streams"):
+                    log.info("%s: %s: %s", bs.name, ev.kind, ev.text)
+            was = streamer.state
+            step = rules.plan(mono, cmd is not None, rt.run_stopped, streamer.state)
+            if step == "halt":
+                streamer.stop(hold=True)
+                status.set("stopped", "the run's stop order: zero velocity, then HOLD", link)
+            elif step == "resume":
+                streamer = self.streamer = self._resume(link, streamer)
                 was = streamer.state
-                if rt.run_stopped and not halted:
-                    halted = True
-                    streamer.stop(hold=True)
-                    status.set("stopped", "the run's stop order: zero velocity, then HOLD", link)
-                elif cmd is not None and not halted:
-                    if streamer.state == "stopped" and mono >= next_resume:
-                        next_resume = mono + REENGAGE_EVERY_S
-                        streamer = _resume(link, streamer, m.send_rate_hz, fc.cmd_timeout, status, stats)
-                        was = streamer.state
-                    streamer.set(*cmd)
-                    _tick(streamer, mono, stats)
-                    last_send = mono
-                elif not halted and mono - last_send >= send_period:
-                    _tick(streamer, mono, stats)
-                    last_send = mono
-                if was == "streaming" and streamer.state == "stopped" and not halted:
-                    if link.link_lost:
-                        status.set("link_lost", "no heartbeat: zero velocity, then HOLD", link, warn=True)
-                    else:
-                        stats["timed_out"] += 1
-                        status.set("stale", f"no command for {fc.cmd_timeout:g} s: zero velocity, then HOLD", link)
-                if streamer.state == "streaming" and status.state != "ok" and not link.takeover:
-                    status.set("ok", "driving", link)
-                elif streamer.state == "standing_down" and status.state != "takeover":
-                    status.set("takeover", "someone else has the rover; the bridge sends nothing", link, warn=True)
+            if cmd is not None and step in ("resume", "set"):
+                streamer.set(*cmd)
+            if step in ("resume", "set", "tick"):
+                self._tick(streamer, mono)
+            st = rules.after(was, streamer.state, link.snapshot(), status.state)
+            if st is not None:
+                if st.state == "stale":
+                    stats["timed_out"] += 1
+                status.set(st.state, st.text, link, warn=st.warn)
+            p = link.pose()
+            if gate.offer(p):
+                assert p is not None
+                self._publish(p, self._mono_to_wall(p.t_position))
+                if not warned_start:
+                    warned_start = True
+                    _check_start(self.cfg.scenario, bs.name, p)
+            status.set(status.state, status.text, link)  # periodic repeat
+
+    def _resume(self, link: RoverLink, old: VelocityStreamer) -> VelocityStreamer:
+        """Commands came back after a stale (or lost-link) stop: GUIDED again, if the rover is as we left it."""
+        s = link.snapshot()
+        verdict = resume_verdict(s)
+        if verdict == "wait":
+            return old
+        if verdict == "stand_down":
+            link.stand_down()
+            self.stats["takeovers"] += 1
+            self.status.set("takeover", stand_down_text(s), link, warn=True)
+            return old
+        try:
+            link.resume()
+        except LinkError as e:
+            self.status.set("stale", f"commands are back but GUIDED failed: {e}", link, warn=True)
+            return old
+        self.stats["resumed"] += 1
+        self.status.set("ok", "commands are back: GUIDED again", link)
+        return self._new_streamer(link)
+
+    def _tick(self, streamer: VelocityStreamer, mono: float) -> None:
+        before = streamer.sent
+        streamer.tick(mono)
+        self.stats["targets_sent"] += streamer.sent - before
+
+    @staticmethod
+    def _drain(q: collections.deque[Any]) -> list[Any]:
+        out = []
+        while q:
+            out.append(q.popleft())
+        return out
+
+    def _mono_to_wall(self, t_mono: float) -> float:
+        return t_mono + (self.clock.now() - time.monotonic())
+
+    def _publish(self, p: RoverPose, stamp: float) -> None:
+        assert self.start is not None
+        self.pub.put(messages.encode_pose_stamped(stamp - self.start, p.x, p.y, p.theta, p.v, p.w, ns(stamp)))
+        self.stats["published"] += 1
+
+    def refused(self, e: CommandRefused) -> int:
+        hint = ""
+        if e.result is None and self.bs.signing_key is None:
+            # A signing vehicle still sends (signed) heartbeats we can read, but drops our unsigned commands.
+            hint = "; if the rover signs its MAVLink, give the bridge its key (signing_key_file or signing_key_env)"
+        self.status.set("refused", f"{e}{hint}", self.link, warn=True)
+        print(f"error: robot {self.bs.name!r} ({self.bs.url}): {e}{hint}", file=sys.stderr)
+        return 1
+
+    def link_error(self, e: LinkError) -> int:
+        self.status.set("link_error", str(e), self.link, warn=True)
+        print(f"error: robot {self.bs.name!r}: {e}", file=sys.stderr)
+        return 1
+
+    def shut_down(self) -> None:
+        """Zero then HOLD (unless someone else has the rover), a last pose, a last status; undeclare; stats."""
+        link = self.link
+        if self.streamer is not None:
+            self.streamer.stop(hold=True)
+        elif link is not None and link.engaged:
+            link.stop_and_hold("bridge stopping")
+        if link is not None:
+            if self.start is not None:
                 p = link.pose()
-                if p is not None and _fresh(p, last_pose, stale_s):
-                    last_pose = p
-                    stamp = mono_to_wall(p.t_position)
-                    pub.put(messages.encode_pose_stamped(stamp - start, p.x, p.y, p.theta, p.v, p.w, ns(stamp)))
-                    stats["published"] += 1
-                    if not warned_start:
-                        warned_start = True
-                        _check_start(sc, name, p)
-                status.set(status.state, status.text, link)  # periodic repeat
+                if p is not None:
+                    now = self.clock.now()
+                    self.pub.put(messages.encode_pose_stamped(now - self.start, p.x, p.y, p.theta, p.v, p.w, ns(now)))
+            if self.status.state not in ("refused", "link_error"):
+                self.status.set("stopped", "bridge exiting", link)
+            link.close()
+        if self.token is not None:
+            self.token.undeclare()
+        self.sub.undeclare()
+        for r in self.run_subs:
+            r.undeclare()
+        self.rt.write_stats(
+            {**self.stats, "bad_cmd": self.intake.bad, "latency_ms": self.intake.latencies_ms, "why": self.rt.why}
+        )
+
+
+def main(cfg: AgentConfig) -> int:
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    bs = BridgeSettings.from_config(cfg)
+    rt = Runtime(cfg)
+    with transport.open_session(cfg.conf, f"for mavlink_bridge {bs.name}") as s:
+        b = _Bridge(cfg, bs, rt, s)
+        try:
+            link = b.start_up()
+            b.start = rt.wait_start()
+            if b.start is None:
+                return 0
+            b.drive(link, b.start)
             return 0
         except _Leave:
             return 0
         except CommandRefused as e:
-            hint = ""
-            if e.result is None and key is None:
-                # A signing vehicle still sends (signed) heartbeats we can read, but drops our unsigned commands.
-                hint = "; if the rover signs its MAVLink, give the bridge its key (signing_key_file or signing_key_env)"
-            status.set("refused", f"{e}{hint}", link, warn=True)
-            print(f"error: robot {name!r} ({url}): {e}{hint}", file=sys.stderr)
-            return 1
+            return b.refused(e)
         except LinkError as e:
-            status.set("link_error", str(e), link, warn=True)
-            print(f"error: robot {name!r}: {e}", file=sys.stderr)
-            return 1
+            return b.link_error(e)
         finally:
-            if streamer is not None:
-                streamer.stop(hold=True)
-            elif link is not None and link.engaged:
-                link.stop_and_hold("bridge stopping")
-            if link is not None:
-                if start is not None:
-                    p = link.pose()
-                    if p is not None:
-                        now = clock.now()
-                        pub.put(messages.encode_pose_stamped(now - start, p.x, p.y, p.theta, p.v, p.w, ns(now)))
-                if status.state not in ("refused", "link_error"):
-                    status.set("stopped", "bridge exiting", link)
-                link.close()
-            if token is not None:
-                token.undeclare()
-            sub.undeclare()
-            for r in run_subs:
-                r.undeclare()
-            rt.write_stats({**stats, "latency_ms": latencies_ms, "why": rt.why})
+            b.shut_down()
 
 
-def _fresh(p: Any, last: Any, wait_s: float) -> bool:
-    """Publish once per telemetry cycle: when a new GLOBAL_POSITION_INT and a new ATTITUDE have both come
-    since the last pose (so position and heading are of about one instant), or a new position alone once
-    ``wait_s`` has passed (an ATTITUDE stream that stopped must not freeze the pose)."""
-    if last is None:
-        return True
-    if p.t_position == last.t_position:
-        return False
-    return p.t_attitude != last.t_attitude or p.t_position - last.t_position >= wait_s
-
-
-def _tick(streamer: VelocityStreamer, mono: float, stats: dict[str, Any]) -> None:
-    before = streamer.sent
-    streamer.tick(mono)
-    stats["targets_sent"] += streamer.sent - before
-
-
-def _resume(
-    link: RoverLink, old: VelocityStreamer, rate_hz: float, cmd_timeout: float, status: _Status, stats: dict[str, Any]
-) -> VelocityStreamer:
-    """Commands came back after a stale (or lost-link) stop: GUIDED again, if the rover is as we left it."""
-    if link.link_lost or link.takeover:
-        return old
-    if link.mode != HOLD or not link.armed:
-        # Not the HOLD we left it in: someone else changed it; stand down for good.
-        link.stand_down()
-        stats["takeovers"] += 1
-        status.set(
-            "takeover",
-            f"the rover is in {mode_name(link.mode or 0)}{'' if link.armed else ', disarmed'} since the bridge "
-            "stopped it; someone else has it: the bridge will not take it back",
-            link,
-            warn=True,
-        )
-        return old
-    try:
-        link.resume()
-    except LinkError as e:
-        status.set("stale", f"commands are back but GUIDED failed: {e}", link, warn=True)
-        return old
-    stats["resumed"] += 1
-    status.set("ok", "commands are back: GUIDED again", link)
-    return VelocityStreamer(link, rate_hz=rate_hz, stale_after_s=cmd_timeout)
-
-
-def _check_start(sc: Any, name: str, p: Any) -> None:
+def _check_start(sc: Any, name: str, p: RoverPose) -> None:
     """Say so when the rover is not where the scenario (and so `fleet sim`) starts it."""
     r = sc.robot(name)
     if r.initial is None and r.initial_relative is None:
