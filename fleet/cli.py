@@ -71,6 +71,7 @@ def run_sim(scenario_path: str, out: Path, duration: float | None = None, figure
     if not quiet:
         for m in ms:
             print(report.summary_line(m))
+        print(report.approach_line(report.closest_approach(rec)))
     return res, ms
 
 
@@ -113,6 +114,10 @@ def cmd_report(args: argparse.Namespace) -> int:
         return 0
     headers, rows = report.table_rows(ms)
     print_table(headers, rows, title=f"{rec.metadata.get('scenario', Path(args.recording).name)}")
+    print(report.approach_line(report.closest_approach(rec)))
+    for m in ms:
+        if m.unreachable:
+            print(f"{m.follower}: slot unreachable in {m.unreachable} records; it needs up to {m.v_slot_max:.2f} m/s")
     return 0
 
 

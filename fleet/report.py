@@ -16,7 +16,15 @@ distance from the follower to its slot):
 - ``min_gap`` [m]: closest approach to the leader, min sqrt(l_x^2 + l_y^2);
 - ``lost_frac``: fraction of records whose state is not ``ok`` (leader lost, stale pose);
 - ``sat_frac``: fraction of the records in state ``ok`` where the actuator limits changed
-  the law's command (a failsafe's zero command is not saturation; ``lost_frac`` counts it).
+  the command given to them (the safety filter's, else the law's; a failsafe's zero command is
+  not saturation; ``lost_frac`` counts it);
+- ``safety_frac``: fraction of the records in state ``ok`` where the safety filter changed the
+  law's command; ``blocked`` and ``unreachable``: how many records say ``blocked`` (no safe
+  speed reaches the slot) and ``slot_unreachable`` (the slot moves faster than v_max), and
+  ``v_slot_max`` [m/s] the fastest the slot moved in those.
+
+And over the whole fleet, from the pose channel (``closest_approach``): the closest approach
+of any two robots [m], which pair and when, and each pair's distance at the start.
 """
 
 from __future__ import annotations
@@ -50,6 +58,10 @@ class Metrics:
     min_gap: float
     lost_frac: float
     sat_frac: float
+    safety_frac: float = math.nan
+    blocked: int = 0
+    unreachable: int = 0
+    v_slot_max: float = math.nan
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -86,11 +98,25 @@ def follower_metrics(
     ok = np.ones(t.size, bool) if states is None else np.asarray(states) == "ok"
     lost = 1.0 - float(ok.mean())
     v_law, w_law = f.get("v_law"), f.get("w_law")
-    if v_law is not None and w_law is not None and ok.any() and np.isfinite(v_law[ok]).all():
-        sat = (f["v_cmd"] != v_law) | (f["w_cmd"] != w_law)
+    v_in, w_in = f.get("v_safe", v_law), f.get("w_safe", w_law)  # what the limits were given
+    safety_frac = math.nan
+    if v_in is not None and w_in is not None and ok.any() and np.isfinite(v_in[ok]).all():
+        sat = (f["v_cmd"] != v_in) | (f["w_cmd"] != w_in)
         sat_frac = float(sat[ok].mean())
+        if "v_safe" in f and v_law is not None and w_law is not None:
+            acted = (f["v_safe"] != v_law) | (f["w_safe"] != w_law)
+            safety_frac = float(acted[ok].mean())
     else:  # records without the law's raw command (the batch engine's), or a run never in control
         sat_frac = math.nan
+    notes = f.get("note")
+    blocked = unreachable = 0
+    v_slot_max = math.nan
+    if notes is not None:
+        blocked = sum("blocked" in n for n in notes)
+        unr = np.fromiter(("slot_unreachable" in n for n in notes), dtype=bool, count=len(notes))
+        unreachable = int(unr.sum())
+        if unreachable and "f1" in f and "f2" in f:
+            v_slot_max = float(np.hypot(f["f1"], f["f2"])[unr].max())
     return Metrics(
         follower=follower,
         leader=str(f["leader"]),
@@ -109,11 +135,68 @@ def follower_metrics(
         min_gap=float(np.hypot(f["lx"], f["ly"]).min()),
         lost_frac=lost,
         sat_frac=sat_frac,
+        safety_frac=safety_frac,
+        blocked=blocked,
+        unreachable=unreachable,
+        v_slot_max=v_slot_max,
     )
 
 
 def metrics(rec: Recording) -> list[Metrics]:
     return [follower_metrics(rec, name) for name in rec.followers]
+
+
+@dataclass
+class Approach:
+    """The closest two robots came [m], which two (``a``, ``b``), when [s, recording time], and
+    ``pairs``: every pair's (closest [m], at the start [m])."""
+
+    d: float
+    a: str
+    b: str
+    t: float
+    pairs: dict[tuple[str, str], tuple[float, float]]
+
+
+def closest_approach(rec: Recording) -> Approach | None:
+    """Closest approach over every pair of robots, from the recorded poses.
+
+    Poses of `fleet sim` share their instants; a distributed run's do not, so each robot's
+    position is interpolated (linearly) on the instants of the robot recorded most often,
+    within the span every robot was recorded.  None with fewer than two robots.
+    """
+    names = sorted(n for n, p in rec.poses.items() if p["t"].size)
+    if len(names) < 2:
+        return None
+    t0 = max(float(rec.poses[n]["t"][0]) for n in names)
+    t1 = min(float(rec.poses[n]["t"][-1]) for n in names)
+    ref = max(names, key=lambda n: rec.poses[n]["t"].size)
+    grid = rec.poses[ref]["t"]
+    grid = grid[(grid >= t0) & (grid <= t1)]
+    if grid.size == 0:
+        return None
+    xy = {}
+    for n in names:
+        p = rec.poses[n]
+        if p["t"].size == grid.size and np.array_equal(p["t"], grid):
+            xy[n] = (p["x"], p["y"])
+        else:
+            xy[n] = (np.interp(grid, p["t"], p["x"]), np.interp(grid, p["t"], p["y"]))
+    best = Approach(math.inf, "", "", math.nan, {})
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            d = np.hypot(xy[a][0] - xy[b][0], xy[a][1] - xy[b][1])
+            k = int(np.argmin(d))
+            best.pairs[(a, b)] = (float(d[k]), float(d[0]))
+            if d[k] < best.d:
+                best.d, best.a, best.b, best.t = float(d[k]), a, b, float(grid[k])
+    return best
+
+
+def approach_line(ap: Approach | None) -> str:
+    if ap is None:
+        return "closest approach: fewer than two robots recorded"
+    return f"closest approach of any two robots: {ap.d:.3f} m ({ap.a} and {ap.b}, at t = {ap.t:.2f} s)"
 
 
 COLUMNS = [
@@ -128,6 +211,9 @@ COLUMNS = [
     ("chatter", "chatter [1/s]", "{:.1f}"),
     ("min_gap", "min gap [m]", "{:.2f}"),
     ("sat_frac", "saturated", "{:.1%}"),
+    ("safety_frac", "safety", "{:.1%}"),
+    ("blocked", "blocked", "{:d}"),
+    ("unreachable", "unreachable", "{:d}"),
     ("lost_frac", "not ok", "{:.1%}"),
 ]
 
@@ -147,6 +233,13 @@ def summary_line(m: Metrics) -> str:
         f"{m.follower} (follows {m.leader}, {m.law}): final error {m.final_err:.3f} m, tail {m.tail_err:.3f} m, "
         f"RMS {m.rms_err:.3f} m, |e_theta| tail {m.e_theta_tail:.3f} rad, peak |v| {m.peak_v:.2f} m/s, "
         f"|w| {m.peak_w:.2f} rad/s, within {CONV_TOL_M} m: {conv}, min gap {m.min_gap:.2f} m"
+        + (f", safety filter acted {m.safety_frac:.1%}" if m.safety_frac > 0 else "")
+        + (f", blocked {m.blocked} records" if m.blocked else "")
+        + (
+            f", slot unreachable in {m.unreachable} records (it needs up to {m.v_slot_max:.2f} m/s)"
+            if m.unreachable
+            else ""
+        )
     )
 
 

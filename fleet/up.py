@@ -445,6 +445,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
         if ms:
             headers, rows = report.table_rows(ms)
             print_table(headers, rows, title=f"{sc.name} (fleet up)")
+            print(report.approach_line(report.closest_approach(rec)))
         cut = " (cut short)" if rec.truncated else ""
         print(f"wrote {mcap}{cut}: poses of {len(rec.poses)} robots, formation records of {len(rec.formations)}")
     elif recorder:
