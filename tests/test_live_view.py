@@ -21,6 +21,7 @@ websockets = pytest.importorskip("websockets")
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate  # noqa: E402
 from mcap_protobuf.decoder import DecoderFactory  # noqa: E402
 
+pytestmark = pytest.mark.slow  # each test runs fleet up for 6 s or more
 CHAIN5 = str(CONFIGS / "chain5.yaml")
 ROBOTS = {"leader", "f1", "f2", "f3", "f4"}
 

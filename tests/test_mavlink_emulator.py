@@ -227,6 +227,7 @@ def _ack(c, command, timeout=2.0):
     return None
 
 
+@pytest.mark.system
 def test_heartbeat_identifies_an_ardupilot_rover():
     with emulator() as srv:
         c = _client(srv.port)
@@ -236,6 +237,7 @@ def test_heartbeat_identifies_an_ardupilot_rover():
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and hb.custom_mode == 0
 
 
+@pytest.mark.system
 def test_requested_rate_is_honoured_over_tcp():
     with emulator() as srv:
         c = _client(srv.port)
@@ -255,6 +257,7 @@ def test_requested_rate_is_honoured_over_tcp():
     assert len(gaps) > 5 and gaps[len(gaps) // 2] == pytest.approx(40, abs=25)  # median gap in autopilot ms
 
 
+@pytest.mark.system
 def test_set_mode_message_is_acked_as_command_11():
     with emulator() as srv:
         c = _client(srv.port)
@@ -265,6 +268,7 @@ def test_set_mode_message_is_acked_as_command_11():
         assert ack.result == mavlink.MAV_RESULT_ACCEPTED and srv.model.mode == HOLD
 
 
+@pytest.mark.system
 def test_garbage_bytes_and_other_system_ids_are_ignored_over_tcp():
     with emulator() as srv:
         c = _client(srv.port)
@@ -288,6 +292,7 @@ def test_garbage_bytes_and_other_system_ids_are_ignored_over_tcp():
             assert any(r.outcome == "ignored: addressed to another system" for r in srv.model.received)
 
 
+@pytest.mark.system
 def test_signing_answers_signed_peers_and_refuses_unsigned_ones():
     key = mavproto.signing_key_from_text("formation test key")
     with emulator(signing_key=key) as srv:
@@ -305,6 +310,7 @@ def test_signing_answers_signed_peers_and_refuses_unsigned_ones():
         assert srv.rejected_unsigned >= 1 and srv.model.mode == GUIDED
 
 
+@pytest.mark.system
 def test_command_line_emulator_runs_as_a_process_and_exits_cleanly_on_sigint(tmp_path):
     port = free_port()
     rec = tmp_path / "rx.jsonl"

@@ -29,6 +29,7 @@ from fleetcheck import FLEET, REPO, dist_from_poses, kill_tree, spawn, tail_from
 from fleet import build, geo, record, scenario, transport
 from fleet.mavproto import GUIDED, HOLD, MANUAL, mavlink
 
+pytestmark = pytest.mark.slow  # the module's fleet up run takes ~25 s
 SITL3 = REPO / "configs" / "sitl_rovers3.yaml"
 DURATION_S = 16.0
 KILL_AT_S = 9.0  # f1's controller dies here (s after the run's start)

@@ -532,6 +532,7 @@ def _kinds(r):
     return [e.kind for e in r.events]
 
 
+@pytest.mark.unit
 def test_state_a_lost_heartbeat_is_a_lost_link_and_the_next_restores_it():
     s = _state()
     assert s.check(1.9).events == [] and not s.link_lost
@@ -544,12 +545,14 @@ def test_state_a_lost_heartbeat_is_a_lost_link_and_the_next_restores_it():
     assert not r.send_hold  # no HOLD was owed
 
 
+@pytest.mark.unit
 def test_state_a_closed_connection_is_a_lost_link_at_once():
     s = _state()
     r = s.check(0.1, closed=True)
     assert _kinds(r) == ["link_lost"] and "connection closed" in r.events[0].text
 
 
+@pytest.mark.unit
 def test_state_a_mode_change_by_someone_else_while_engaged_is_a_takeover():
     s = _state()
     s.expect_mode(GUIDED)
@@ -560,6 +563,7 @@ def test_state_a_mode_change_by_someone_else_while_engaged_is_a_takeover():
     assert not s.may_hold()  # never fight it: no HOLD
 
 
+@pytest.mark.unit
 def test_state_our_own_mode_change_is_not_a_takeover_even_with_a_stale_heartbeat_in_flight():
     s = _state()
     s.engaged_by_us()
@@ -571,6 +575,7 @@ def test_state_our_own_mode_change_is_not_a_takeover_even_with_a_stale_heartbeat
     assert r.events == [] and s.mode == HOLD and s.engaged and not s.takeover
 
 
+@pytest.mark.unit
 def test_state_a_disarm_by_someone_else_is_a_takeover_and_a_mode_change_while_not_engaged_is_reported_only():
     s = _state()
     s.engaged_by_us()
@@ -581,6 +586,7 @@ def test_state_a_disarm_by_someone_else_is_a_takeover_and_a_mode_change_while_no
     assert _kinds(r) == ["mode"] and r.events[0].text == "mode GUIDED -> MANUAL" and not s2.takeover
 
 
+@pytest.mark.unit
 def test_state_other_systems_and_components_never_move_the_state():
     s = _state()
     s.engaged_by_us()
@@ -591,6 +597,7 @@ def test_state_other_systems_and_components_never_move_the_state():
     assert s.ack_since(mavlink.MAV_CMD_DO_SET_MODE, 0.0) is None
 
 
+@pytest.mark.unit
 def test_state_acks_answer_only_commands_sent_before_them_and_statustexts_are_kept_with_times():
     s = _state()
     s.on_message(_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_FAILED), 1.0)
@@ -601,6 +608,7 @@ def test_state_acks_answer_only_commands_sent_before_them_and_statustexts_are_ke
     assert s.statustexts(2.0) == ["PreArm: Need Position Estimate"] and s.statustexts(2.1) == []
 
 
+@pytest.mark.unit
 def test_state_a_hold_sent_while_the_link_was_down_is_repeated_when_it_returns():
     s = _state()
     s.engaged_by_us()
@@ -612,6 +620,7 @@ def test_state_a_hold_sent_while_the_link_was_down_is_repeated_when_it_returns()
     assert not s.on_message(_hb(GUIDED), 8.0).send_hold  # owed once
 
 
+@pytest.mark.unit
 def test_state_pose_messages_are_telemetry():
     s = _state()
     att = _rx(mavlink.MAVLink_attitude_message(1234, 0.0, 0.0, 0.5, 0.0, 0.0, 0.1))
@@ -619,6 +628,7 @@ def test_state_pose_messages_are_telemetry():
     assert r.telemetry and r.events == [] and s.telemetry.t_attitude == 1.0 and s.telemetry.boot_ms == 1234
 
 
+@pytest.mark.unit
 def test_pose_is_enu_about_the_origin_with_ned_heading_and_rates_converted():
     from fleet.rover_pose import Telemetry, enu_pose
 
@@ -641,6 +651,7 @@ def test_pose_is_enu_about_the_origin_with_ned_heading_and_rates_converted():
     assert enu_pose(tel.with_message(no_fix, 1.03), HOME) is None  # 0, 0 until the EKF has a position
 
 
+@pytest.mark.unit
 def test_ack_retry_resends_with_rising_confirmation_then_gives_up():
     from fleet.rover_commander import AckRetry, Done, Send, Wait
 
@@ -654,6 +665,7 @@ def test_ack_retry_resends_with_rising_confirmation_then_gives_up():
     assert r.step(13.0, None) == Done(None)
 
 
+@pytest.mark.unit
 def test_ack_retry_takes_the_first_ack_after_a_send():
     from fleet.rover_commander import AckRetry, Done, Send
 
@@ -697,6 +709,7 @@ def _commander(**kw):
     return c, state, ap, reports
 
 
+@pytest.mark.unit
 def test_commander_resends_a_lost_command_and_takes_the_ack_as_the_new_mode():
     c, state, ap, _ = _commander(lose=2)
     state.mode = MANUAL
@@ -705,6 +718,7 @@ def test_commander_resends_a_lost_command_and_takes_the_ack_as_the_new_mode():
     assert all(m.command == mavlink.MAV_CMD_DO_SET_MODE and m.param2 == HOLD for m in ap.sent)
 
 
+@pytest.mark.unit
 def test_commander_with_no_ack_at_all_raises_no_command_ack():
     c, _, ap, _ = _commander(lose=100)
     c.command_retries = 1
@@ -713,6 +727,7 @@ def test_commander_with_no_ack_at_all_raises_no_command_ack():
     assert len(ap.sent) == 2
 
 
+@pytest.mark.unit
 def test_commander_engage_reports_the_refusal_reason_then_gives_up():
     c, state, _, _ = _commander(refuse_arm=True)
     state.armed = False
@@ -723,6 +738,7 @@ def test_commander_engage_reports_the_refusal_reason_then_gives_up():
     assert len(lines) == 1 and "PreArm: Need Position Estimate" in lines[0] and not state.engaged
 
 
+@pytest.mark.unit
 def test_commander_sends_targets_only_while_engaged_and_stops_with_zero_then_hold():
     c, state, ap, reports = _commander()
     assert not c.send_velocity(1.0, 0.5) and ap.sent == []
@@ -740,6 +756,7 @@ def test_commander_sends_targets_only_while_engaged_and_stops_with_zero_then_hol
     assert reports == ["stopped"] and not c.send_velocity(1.0, 0.0)
 
 
+@pytest.mark.unit
 def test_commander_after_a_takeover_sends_nothing_not_even_hold():
     c, state, ap, reports = _commander()
     c.engage(timeout_s=1.0, retry_every_s=1.0, progress=None)
@@ -749,6 +766,7 @@ def test_commander_after_a_takeover_sends_nothing_not_even_hold():
     assert len(ap.sent) == n and reports == [] and state.takeover
 
 
+@pytest.mark.unit
 def test_streamer_step_rules():
     from fleet.rover_commander import streamer_step
 
@@ -767,6 +785,7 @@ def _snap(mode=HOLD, armed=True, link_lost=False, takeover=False, engaged=False)
     return LinkSnapshot(mode, armed, link_lost, takeover, engaged)
 
 
+@pytest.mark.unit
 def test_bridge_resumes_only_a_rover_armed_in_the_hold_it_left():
     from fleet.agents.mavlink_bridge import resume_verdict, stand_down_text
 
@@ -778,6 +797,7 @@ def test_bridge_resumes_only_a_rover_armed_in_the_hold_it_left():
     assert "in HOLD, disarmed since the bridge stopped it" in stand_down_text(_snap(armed=False))
 
 
+@pytest.mark.unit
 def test_bridge_drive_rules_halt_once_resume_at_most_every_reengage_period_and_resend():
     from fleet.agents.mavlink_bridge import DriveRules
 
@@ -792,6 +812,7 @@ def test_bridge_drive_rules_halt_once_resume_at_most_every_reengage_period_and_r
     assert r.plan(3.2, have_cmd=True, run_stopped=True, streamer_state="stopped") == "none"  # halted for good
 
 
+@pytest.mark.unit
 def test_bridge_status_follows_the_streamer():
     from fleet.agents.mavlink_bridge import DriveRules
 
@@ -806,6 +827,7 @@ def test_bridge_status_follows_the_streamer():
     assert r.after("streaming", "stopped", _snap(), "stopped") is None  # the run's stop order said why
 
 
+@pytest.mark.unit
 def test_bridge_pose_gate_publishes_once_per_telemetry_cycle():
     from fleet.agents.mavlink_bridge import PoseGate
     from fleet.rover_pose import RoverPose
@@ -822,6 +844,7 @@ def test_bridge_pose_gate_publishes_once_per_telemetry_cycle():
     assert g.offer(pose(1.1, 1.04))  # attitude stopped: a position alone once wait_s has passed
 
 
+@pytest.mark.unit
 def test_bridge_command_intake_keeps_the_newest_clipped_command_and_drops_bad_ones():
     from fleet import messages
     from fleet.agents.mavlink_bridge import CommandIntake

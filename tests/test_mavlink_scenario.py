@@ -100,6 +100,7 @@ def _run(args: list[str]) -> tuple[int, list[str]]:
     return p.returncode, (p.stdout + p.stderr).decode().strip().splitlines()
 
 
+@pytest.mark.system
 def test_bad_mavlink_scenario_or_flag_exits_2_with_one_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text(mutate(_drop("robots", 1, "mavlink")))

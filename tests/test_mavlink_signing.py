@@ -14,6 +14,7 @@ from fleetcheck import FLEET, REPO, kill_tree, spawn
 
 from fleet import record, transport
 
+pytestmark = pytest.mark.slow  # each test runs a rover and fleet up
 KEY_VAR = "FLEET_TEST_SIGNING_KEY"
 SCENARIO = """
 name: signed

@@ -115,6 +115,7 @@ def test_segment_leader_drives_the_square_of_segments(tmp_path):
     assert L["t"][1] - L["t"][0] == pytest.approx(10 * sc.step)
 
 
+@pytest.mark.slow
 def test_fleet_sim_cli_writes_recording_figures_and_one_line_per_follower(tmp_path, fleet_cmd, env):
     out = tmp_path / "out"
     p = subprocess.run(
@@ -170,6 +171,7 @@ def cases():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_paper_case_config_is_the_papers(cases, n):
     sc, _, rec = cases[n]
@@ -186,6 +188,7 @@ def test_paper_case_config_is_the_papers(cases, n):
     assert f.offset.phi_rate == pytest.approx({1: 0.0, 2: 0.1 * math.pi, 3: 0.0, 4: 0.2 * math.pi}[n])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_paper_claim_distance_error_stays_bounded(cases, n):
     """The paper's claim that holds: the distance error stays bounded (no growth in the tail)."""
@@ -196,12 +199,14 @@ def test_paper_claim_distance_error_stays_bounded(cases, n):
     assert m.tail_max < 4.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 3])
 def test_paper_claim_e_theta_converges_in_cases_1_and_3(cases, n):
     _, m, _ = cases[n]
     assert m.e_theta_tail < 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_paper_law_does_not_bring_the_follower_to_its_slot(cases, n):
     """Where the paper's claims do not hold: with e_theta -> 0, e_y' = -w_L e_x + f2 whatever the
@@ -211,11 +216,13 @@ def test_paper_law_does_not_bring_the_follower_to_its_slot(cases, n):
     assert m.conv_time is None
 
 
+@pytest.mark.slow
 def test_case3_follower_nearly_collides_with_its_leader(cases):
     _, m, _ = cases[3]
     assert m.min_gap < 0.1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [2, 4])
 def test_e_theta_converges_in_cases_2_and_4_too(cases, n):
     """The paper says e_theta does not converge in cases 2 and 4; with (36) and no saturation in the

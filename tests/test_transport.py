@@ -7,6 +7,7 @@ import pytest
 from fleet import transport
 
 
+@pytest.mark.unit
 def test_keys_follow_the_design_and_split_back():
     k = transport.Keys("lab/fleet")
     assert k.pose("f1") == "lab/fleet/f1/pose"
@@ -18,6 +19,7 @@ def test_keys_follow_the_design_and_split_back():
     assert k.split(k.alive("f1", "sim_robot")) == ("f1", "alive")
 
 
+@pytest.mark.slow
 def test_malformed_endpoint_is_a_one_line_transport_error():
     conf = transport.make_config("peer", ["nonsense/1.2.3.4:1"])
     with pytest.raises(transport.TransportError, match=r"nonsense") as e:

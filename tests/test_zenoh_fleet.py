@@ -96,19 +96,23 @@ def _holds_formation_close_to_sim(scn: str, tmp_path: Path, duration: float) -> 
         assert abs(tail_up - tail_ref) <= 0.1, r.name
 
 
+@pytest.mark.slow
 def test_chain_holds_formation_close_to_fleet_sim(tmp_path):
     _holds_formation_close_to_sim(CHAIN5, tmp_path, 10.0)
 
 
+@pytest.mark.slow
 def test_tree_holds_formation_close_to_fleet_sim(tmp_path):
     _holds_formation_close_to_sim(TREE7, tmp_path, 8.0)
 
 
+@pytest.mark.slow
 def test_paper_case_runs_unchanged_under_fleet_up_close_to_fleet_sim(tmp_path):
     """Case 4 (leader on a circle, phi^d rotating at 0.2 pi rad/s): the hardest of the paper's four."""
     _holds_formation_close_to_sim(str(REPO / "configs" / "paper" / "case4.yaml"), tmp_path, 8.0)
 
 
+@pytest.mark.slow
 def test_killing_the_leader_stops_its_followers_within_a_second(tmp_path):
     sc = scenario.load(CHAIN5)
     out = tmp_path / "up"
@@ -147,6 +151,7 @@ def test_killing_the_leader_stops_its_followers_within_a_second(tmp_path):
     assert "upstream_lost" in rec.formations["f2"]["state"]
 
 
+@pytest.mark.slow
 def test_sigint_gives_clean_exits(tmp_path):
     out = tmp_path / "up"
     p = _up(CHAIN5, out, 60.0)
@@ -167,6 +172,7 @@ def test_sigint_gives_clean_exits(tmp_path):
         assert pz["v"][-1] == 0.0 and pz["w"][-1] == 0.0, name
 
 
+@pytest.mark.slow
 def test_hand_started_agent_rejoins_and_its_follower_resumes(tmp_path):
     """`fleet agent` by hand against `fleet up`'s endpoint: the replaced leader controller brings f1 back to ok,
     and the hand-started agent leaves by itself with status 0 after the run's stop order."""
@@ -208,6 +214,7 @@ def test_hand_started_agent_rejoins_and_its_follower_resumes(tmp_path):
     assert "ok" in states[lost_end + 1 :]  # resumed after the new controller joined (then the run's stop)
 
 
+@pytest.mark.slow
 def test_killing_the_recorder_leaves_a_readable_recording(tmp_path):
     out = tmp_path / "up"
     p = _up(CHAIN5, out, 6.0)
@@ -278,6 +285,7 @@ def test_sigint_ends_a_hand_started_agent_cleanly(tmp_path):
     assert text.strip() == b""
 
 
+@pytest.mark.slow
 def test_fleet_split_between_fleet_up_and_hand_started_agents(tmp_path):
     """The two-machine setup on one host: `fleet up --only` runs part of the chain and listens; the rest joins
     with `fleet agent --connect`; the run waits for them, records every robot, and they leave by themselves."""
