@@ -176,13 +176,17 @@ class FollowerCore:
         sp = self.safe
         nbs = []
         if sp is not None:
-            reach = sp.sensing_radius + sp.growth_speed * sp.stale_after + 1.0  # cheaper than the filter's own test
             ox, oy = own_xyt[0], own_xyt[1]
             for n in neighbours:
-                if abs(n.x - ox) < reach + sp.growth_speed * max(now - n.stamp, 0.0) and abs(n.y - oy) < reach + (
-                    sp.growth_speed * max(now - n.stamp, 0.0)
-                ):
-                    nbs.append(safety.neighbour_from_pose(sp, now, n.x, n.y, n.theta, n.v, n.w, n.stamp))
+                age = now - n.stamp
+                if age > sp.stale_after:
+                    # its last pose, grown by how far it could have gone; the growth counts as approach
+                    slack, speed = sp.growth_speed * age, sp.growth_speed
+                else:
+                    slack, speed = abs(n.v) * max(age, 0.0), abs(n.v)  # extrapolation moves it this far at most
+                if math.hypot(n.x - ox, n.y - oy) - slack > safety.reach(sp, speed):
+                    continue  # it cannot constrain this step: skipping it changes nothing
+                nbs.append(safety.neighbour_from_pose(sp, now, n.x, n.y, n.theta, n.v, n.w, n.stamp))
         st = control_step(
             ScalarOps, law, self.limits, off,
             (xl, yl, math.sin(thl), math.cos(thl), thl, leader.v, leader.w), own_xyt,

@@ -59,7 +59,9 @@ class SafetyParams:
     can count on (the limits' a_max; None: it can stop within one step); ``w_max`` [rad/s]
     its turn-rate limit (None: unlimited); ``latency`` T [s]: one control period;
     ``stale_after`` [s]: a neighbour's pose older than this is grown by
-    ``growth_speed`` [m/s] times its age and its growth counts as approach.
+    ``growth_speed`` [m/s] times its age and its growth counts as approach; ``v_cap`` [m/s]
+    the speed limit either way: a bound beyond it is no bound (the limits hold it anyway), so
+    the filter is not said to act where only the limits do.
     """
 
     min_distance: float = 0.5
@@ -70,6 +72,7 @@ class SafetyParams:
     latency: float = 0.02
     stale_after: float = 0.5
     growth_speed: float = 2.0
+    v_cap: float | None = None  # [m/s] the fastest the limits let it drive (either way); None: unlimited
 
     def __post_init__(self) -> None:
         for k in ("min_distance", "sensing_radius", "gain", "latency", "stale_after", "growth_speed"):
@@ -139,6 +142,8 @@ def bounds(
     v_hi = m.where(cf > _C_MIN, big_s / m.maximum(cf, _C_MIN), _BIG)
     v_lo = m.where(cb > _C_MIN, -big_s / m.maximum(cb, _C_MIN), -_BIG)
     far = d - nb.grow > p.sensing_radius
+    if p.v_cap is not None:
+        far = far | (big_s >= p.v_cap)  # both bounds beyond the speed limit: no constraint
     return m.where(far, -_BIG, v_lo), m.where(far, _BIG, v_hi), d
 
 
@@ -179,6 +184,20 @@ def apply(
     acting = v != v_law
     blocked = infeasible | (acting & (m.fabs(v) < HELD_V) & (m.fabs(v_law) >= HELD_V))
     return Filtered(v, w_law, acting, blocked, d_min)
+
+
+def reach(p: SafetyParams, speed: float) -> float:
+    """The distance [m] beyond which a neighbour approaching at up to ``speed`` [m/s] constrains nothing
+    (``bounds`` gives no bound, whatever the robot's heading): the sensing radius, or nearer, the gap
+    from which (S1) allows more than ``v_cap``.  The scalar path skips neighbours beyond it."""
+    if p.v_cap is None:
+        return p.sensing_radius
+    x = p.v_cap + speed  # S >= v_cap needs min(gamma g, s_brake(g)) >= v_cap + approach
+    gap = x / p.gain
+    if p.a_brake is not None:
+        at = p.a_brake * p.latency
+        gap = max(gap, ((x + at) ** 2 - at * at) / (2.0 * p.a_brake))
+    return min(p.sensing_radius, p.min_distance + gap)
 
 
 def neighbour_from_pose(
