@@ -36,7 +36,7 @@ LEGACY_STREAMS = {
     "ATTITUDE": mavlink.MAV_DATA_STREAM_EXTRA1,
     "LOCAL_POSITION_NED": mavlink.MAV_DATA_STREAM_POSITION,
 }
-log = logging.getLogger("fleet.mavlink_link")
+log = logging.getLogger("fleet.mavlink_link")  # the link's logger: one name for everything a link says
 ACK_TIMEOUT_S = 1.5
 COMMAND_RETRIES = 3
 # ArduPilot sends a refusal's reason (e.g. "PreArm: Need Position Estimate") as STATUSTEXT before the ACK;
