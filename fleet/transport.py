@@ -208,6 +208,42 @@ class Latest:
         self.event.set()
 
 
+class PoseBook:
+    """Every robot's newest pose from one subscription to ``<ns>/*/pose`` (the safety filter's neighbours).
+
+    ``route`` maps robot names to their own ``Latest`` (a follower's leader and its own robot keep
+    theirs, with their wake-ups); every other robot of ``robots`` is decoded and kept here.  A key of
+    a robot the scenario does not have, or a payload that does not decode, is counted in ``bad``.
+    """
+
+    def __init__(self, keys: Keys, robots: Iterable[str], route: dict[str, Latest] | None = None) -> None:
+        self.keys = keys
+        self.robots = frozenset(robots)
+        self.route = dict(route or {})
+        self.latest: dict[str, Any] = {}
+        self.bad = 0
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        robot, _ = self.keys.split(str(sample.key_expr))
+        own = self.route.get(robot)
+        if own is not None:
+            own(sample)
+            return
+        if robot not in self.robots:
+            self.bad += 1
+            return
+        from fleet.messages import decode_pose
+
+        try:
+            self.latest[robot] = decode_pose(sample.payload.to_bytes())
+        except ValueError:  # a malformed message is counted, never fatal
+            self.bad += 1
+
+    def others(self) -> list[Any]:
+        """The newest pose of every robot heard from, but the routed ones (a snapshot: callbacks go on)."""
+        return list(self.latest.values())
+
+
 class AliveWatch:
     """The set of agent kinds whose liveliness tokens are present under ``<ns>/<robot>/alive/*``.
 

@@ -71,9 +71,16 @@ def main(cfg: AgentConfig) -> int:
     sched = FollowerSchedule(0.0, period)
     hop_in_ms: list[float] = []  # leader pose stamp -> its arrival here [ms]
     react_ms: list[float] = []  # its arrival -> the cmd_vel put [ms]
+    # With the safety filter on, one subscription to every robot's pose: the leader's and its own go to
+    # their Latest as before, the others to the book (docs/safety.md: what it costs at 20 robots).
+    book = transport.PoseBook(keys, (r.name for r in sc.robots), {leader: lead, name: own})
+    safe = sc.safety_of(name).enabled
     with rt.session(f"for follower {name}") as s:
-        rt.undeclare_at_exit(s.declare_subscriber(keys.pose(leader), lead))
-        rt.undeclare_at_exit(s.declare_subscriber(keys.pose(name), own))
+        if safe:
+            rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, book))
+        else:
+            rt.undeclare_at_exit(s.declare_subscriber(keys.pose(leader), lead))
+            rt.undeclare_at_exit(s.declare_subscriber(keys.pose(name), own))
         rt.undeclare_at_exit(s.declare_subscriber(keys.status(leader), lstatus))
         rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.alive_of(leader), alive, history=True))
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
@@ -86,7 +93,9 @@ def main(cfg: AgentConfig) -> int:
                 messages.encode_status(ControllerStatus(name, "follower", STOPPED, leader, stamp=clock.now()))
             ),
         )
-        rt.stats_at_exit(lambda: {**sched.stats(), "hop_in_ms": hop_in_ms, "react_ms": react_ms})
+        rt.stats_at_exit(
+            lambda: {**sched.stats(), "hop_in_ms": hop_in_ms, "react_ms": react_ms, "bad_pose": book.bad + lead.bad}
+        )
         rt.declare_token(s)
         st_pub.put(messages.encode_status(ControllerStatus(name, "follower", messages.WAITING, leader)))
         start = rt.wait_start()
@@ -110,7 +119,10 @@ def main(cfg: AgentConfig) -> int:
             fresh = lead.count != seen
             seen = lead.count
             lp = lead.value
-            tick = core.step(now, lp, own.value, alive.has(leader, need), upstream_ok(lstatus, now, status_timeout))
+            nbs = ([lp] if lp is not None else []) + book.others() if safe else ()
+            tick = core.step(
+                now, lp, own.value, alive.has(leader, need), upstream_ok(lstatus, now, status_timeout), neighbours=nbs
+            )
             if lp is None and tick.record is None:
                 tick = tick._replace(state=messages.WAITING)
             if rt.run_stopped:
