@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,26 @@ def wait_file(path: Path, timeout: float, proc: subprocess.Popen | None = None) 
         if time.time() > t_end:
             raise AssertionError(f"{path} did not appear within {timeout} s")
         time.sleep(0.05)
+
+
+def wait_recorded(
+    path: Path, until: Callable[[record.Recording], bool], timeout: float, proc: subprocess.Popen | None = None
+) -> record.Recording:
+    """Read the recording ``fleet up`` is writing (as a file cut short) until ``until`` holds of it.
+
+    For a test that acts on the run (kills an agent) once the run has reached a state, instead of
+    after a fixed sleep that a busy machine outlasts."""
+    t_end = time.time() + timeout
+    while True:
+        if path.is_file():
+            rec = record.read(path)
+            if until(rec):
+                return rec
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"process ended ({proc.returncode}) before {path} held what the test waits for")
+        if time.time() > t_end:
+            raise AssertionError(f"{path} did not hold what the test waits for within {timeout} s")
+        time.sleep(0.2)
 
 
 def pid_alive(pid: int) -> bool:

@@ -11,7 +11,7 @@ import sys
 import time
 
 import pytest
-from fleetcheck import kill_tree, spawn, wait_file
+from fleetcheck import kill_tree, spawn, wait_file, wait_recorded
 from mcap.reader import make_reader
 
 from conftest import CONFIGS
@@ -100,7 +100,8 @@ def test_report_and_plot_read_a_recording_whose_recorder_was_killed(tmp_path):
     p = spawn(["up", CHAIN5, "--duration", "6", "--out", str(out), "--plain"], log=tmp_path / "log")
     try:
         wait_file(out / "agents.json", 60, p)
-        time.sleep(3.0)
+        # kill it once every follower's formation records are in the file (not after a fixed sleep)
+        wait_recorded(out / "run.mcap", lambda rec: set(rec.formations) >= ROBOTS - {"leader"}, 60, p)
         agents = json.loads((out / "agents.json").read_text())
         os.kill(next(a["pid"] for a in agents if a["kind"] == "recorder"), signal.SIGKILL)
         p.wait(60)
