@@ -15,8 +15,9 @@ non-finite guard) and ``model.unicycle_core``, run on arrays (``fleet.ops.NumpyO
 a sample matches ``fleet sim`` on the same initial conditions to rounding (a test checks
 it).  The failsafes of the tick do not apply: every pose is known exactly.
 
-Root robots drive the same motion in every sample, so they are simulated once, as
-floats, by ``fleet.model.unicycle_step`` itself; followers are arrays of shape (N,).
+Root robots without a safety filter drive the same motion in every sample, so they are
+simulated once, as floats, by ``fleet.model.unicycle_step`` itself; a root with its filter
+slows for each sample's followers, so it is an array like them (shape (N,)).
 Measurement noise, delay and drops (``measurement:``) are not modelled here.
 """
 
@@ -27,8 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fleet import formation
-from fleet.build import build_follower, build_motion, initial_poses
+from fleet import formation, safety
+from fleet.build import build_follower, build_leader, build_motion, initial_poses
 from fleet.follower import control_step
 from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
 from fleet.model import follower_from_relative, relative_coordinates, unicycle_core, unicycle_step
@@ -106,7 +107,7 @@ class BatchResult:
 
 
 class _B:
-    __slots__ = ("c", "core", "flag", "lead", "motion", "name", "s", "th", "v", "w", "x", "y")
+    __slots__ = ("c", "core", "flag", "lead", "motion", "name", "root", "s", "th", "v", "w", "x", "y")
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -173,9 +174,15 @@ def _run(
         b = _B(name)
         if cfg.leader is None:
             b.motion = build_motion(cfg.motion)
+            b.root = build_leader(sc, name, 0.0, dt)
             b.x, b.y, b.th = start[name]
             b.v = b.w = 0.0
-            b.c, b.s = math.cos(b.th), math.sin(b.th)
+            if b.root.safe is not None:  # its filter answers each sample's followers: one root per sample
+                b.x, b.y, b.th = (np.full(n_s, val) for val in start[name])
+                b.v, b.w = np.zeros(n_s), np.zeros(n_s)
+                b.c, b.s = np.cos(b.th), np.sin(b.th)
+            else:
+                b.c, b.s = math.cos(b.th), math.sin(b.th)
         else:
             lead = by[cfg.leader]
             b.motion = None
@@ -229,7 +236,14 @@ def _run(
         in_tail = recording and bool(tail_rec[j])
         for b in robots:
             if b.motion is not None:
-                b.v, b.w = b.motion.at(t)
+                v, w = b.motion.at(t)
+                sp = b.root.safe
+                if sp is None:
+                    b.v, b.w = v, w
+                else:
+                    nbs = [Neighbour(o.x, o.y, o.v * o.c, o.v * o.s, 0.0, False) for o in robots if o is not b]
+                    f = safety.apply(NumpyOps, sp, b.x, b.y, b.th, b.v, v + 0.0 * b.x, w + 0.0 * b.x, dt, nbs)
+                    b.v, b.w = f.v, f.w
                 continue
             lead, core = b.lead, b.core
             nbs = (
@@ -265,7 +279,7 @@ def _run(
             j += 1
         if k < n:
             for b in robots:
-                if b.motion is not None:
+                if b.motion is not None and b.root.safe is None:
                     b.x, b.y, b.th = unicycle_step(b.x, b.y, b.th, b.v, b.w, dt)
                     b.c, b.s = math.cos(b.th), math.sin(b.th)
                 else:

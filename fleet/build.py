@@ -58,12 +58,13 @@ def top_speed(sc: Scenario) -> float:
 
 
 def build_safety(sc: Scenario, name: str, period: float) -> safety.SafetyParams | None:
-    """Follower ``name``'s safety filter (None when its ``safety.enabled`` is false): the scenario's
-    section, its own actuator limits (a_max to brake with, w_max), one control period of latency."""
+    """Robot ``name``'s safety filter (None when its ``safety.enabled`` is false): the scenario's
+    section, its actuator limits (a_max to brake with, w_max; a root, which has no control section,
+    takes the scenario's), one control period of latency."""
     cfg = sc.safety_of(name)
     if not cfg.enabled:
         return None
-    lim = sc.control_of(name).limits
+    lim = sc.control_of(name).limits if sc.robot(name).leader is not None else sc.control.limits
     return safety.SafetyParams(
         min_distance=cfg.min_distance,
         sensing_radius=cfg.sensing_radius,
@@ -97,8 +98,10 @@ def build_follower(sc: Scenario, name: str, start: float, period: float) -> Foll
     )
 
 
-def build_leader(sc: Scenario, name: str, start: float) -> LeaderCore:
-    return LeaderCore(build_motion(sc.robot(name).motion), start)
+def build_leader(sc: Scenario, name: str, start: float, period: float) -> LeaderCore:
+    """Root ``name``'s controller: its motion profile from ``start`` [s], through its safety filter
+    at ``period`` [s]."""
+    return LeaderCore(build_motion(sc.robot(name).motion), start, build_safety(sc, name, period), period)
 
 
 def initial_poses(sc: Scenario) -> dict[str, tuple[float, float, float]]:

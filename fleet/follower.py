@@ -120,6 +120,24 @@ def extrapolate(p: PoseMsg, now: float) -> tuple[float, float, float]:
     return unicycle_step(p.x, p.y, p.theta, p.v, p.w, dt)
 
 
+def nearby(sp: safety.SafetyParams, now: float, x: float, y: float, poses: Sequence[PoseMsg]) -> list[safety.Neighbour]:
+    """The neighbours that can constrain a robot at (x, y) [m] at ``now`` [s], from their pose messages
+    (moved to ``now``, or grown when stale: ``safety.neighbour_from_pose``).  Those beyond the
+    filter's reach are skipped (a cheap test first): the filter's result is the same without them."""
+    out = []
+    for n in poses:
+        age = now - n.stamp
+        if age > sp.stale_after:
+            # its last pose, grown by how far it could have gone; the growth counts as approach
+            slack, speed = sp.growth_speed * age, sp.growth_speed
+        else:
+            slack, speed = abs(n.v) * max(age, 0.0), abs(n.v)  # extrapolation moves it this far at most
+        if math.hypot(n.x - x, n.y - y) - slack > safety.reach(sp, speed):
+            continue
+        out.append(safety.neighbour_from_pose(sp, now, n.x, n.y, n.theta, n.v, n.w, n.stamp))
+    return out
+
+
 @dataclass(slots=True)
 class FollowerCore:
     """A follower's tick (module docstring); ``law_name`` and ``leader`` go into its records."""
@@ -174,19 +192,7 @@ class FollowerCore:
         off = self.offset.at(t)
         law = self.law
         sp = self.safe
-        nbs = []
-        if sp is not None:
-            ox, oy = own_xyt[0], own_xyt[1]
-            for n in neighbours:
-                age = now - n.stamp
-                if age > sp.stale_after:
-                    # its last pose, grown by how far it could have gone; the growth counts as approach
-                    slack, speed = sp.growth_speed * age, sp.growth_speed
-                else:
-                    slack, speed = abs(n.v) * max(age, 0.0), abs(n.v)  # extrapolation moves it this far at most
-                if math.hypot(n.x - ox, n.y - oy) - slack > safety.reach(sp, speed):
-                    continue  # it cannot constrain this step: skipping it changes nothing
-                nbs.append(safety.neighbour_from_pose(sp, now, n.x, n.y, n.theta, n.v, n.w, n.stamp))
+        nbs = nearby(sp, now, own_xyt[0], own_xyt[1], neighbours) if sp is not None else []
         st = control_step(
             ScalarOps, law, self.limits, off,
             (xl, yl, math.sin(thl), math.cos(thl), thl, leader.v, leader.w), own_xyt,
@@ -219,12 +225,29 @@ class FollowerCore:
         return Tick(v, w, state, rec)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class LeaderCore:
-    """A root robot's controller: the scenario's motion profile at ``t = now - start``."""
+    """A root robot's controller: the scenario's motion profile at ``t = now - start``, through the
+    safety filter when ``safe`` is set (a root runs no law, but it must not run a robot over: it
+    slows or stops for what is in its way, and never turns off its path)."""
 
     motion: Motion
     start: float
+    safe: safety.SafetyParams | None = None
+    period: float = 0.02  # [s] its control period: the filter's step
+    v_prev: float = 0.0
+    note: str = ""  # "safety" or "blocked" while the filter holds it
 
-    def step(self, now: float) -> tuple[float, float]:
-        return self.motion.at(now - self.start)
+    def step(self, now: float, own: PoseMsg | None = None, neighbours: Sequence[PoseMsg] = ()) -> tuple[float, float]:
+        """(v [m/s], w [rad/s]) at ``now``; ``own`` its robot's pose and ``neighbours`` every other robot's,
+        for the filter (without its own pose it drives the profile as it is)."""
+        v, w = self.motion.at(now - self.start)
+        sp = self.safe
+        if sp is None or own is None:
+            self.v_prev, self.note = v, ""
+            return v, w
+        x, y, th = extrapolate(own, now)
+        f = safety.apply(ScalarOps, sp, x, y, th, self.v_prev, v, w, self.period, nearby(sp, now, x, y, neighbours))
+        self.v_prev = f.v
+        self.note = safety.BLOCKED if f.blocked else safety.ACTING if f.acting else ""
+        return f.v, f.w

@@ -193,6 +193,20 @@ def closest_approach(rec: Recording) -> Approach | None:
     return best
 
 
+def too_close(ap: Approach | None, min_distance: float, tol: float) -> list[str]:
+    """The pairs that broke the safety rule, in words: a pair that started at least ``min_distance``
+    [m] apart came closer than ``min_distance - tol``, or a pair that started closer came closer than
+    it started, minus ``tol`` [m]."""
+    if ap is None:
+        return []
+    bad = []
+    for (a, b), (d, d0) in ap.pairs.items():
+        floor = min_distance if d0 >= min_distance else d0
+        if not d >= floor - tol:  # NaN counts as broken
+            bad.append(f"{a}-{b}: {d:.3f} m (started {d0:.3f} m apart)")
+    return bad
+
+
 def approach_line(ap: Approach | None) -> str:
     if ap is None:
         return "closest approach: fewer than two robots recorded"

@@ -347,9 +347,7 @@ class RobotCfg(_Strict):
     control: ControlCfg | None = Field(
         None, description="followers only: overrides the scenario's control, key by key (see Scenario.control_of)"
     )
-    safety: SafetyCfg | None = Field(
-        None, description="followers only: overrides the scenario's safety section, key by key"
-    )
+    safety: SafetyCfg | None = Field(None, description="overrides the scenario's safety section, key by key")
     backend: Backend | None = Field(
         None,
         description="what moves this robot: sim (sim_robot) or mavlink (an ArduPilot rover); default: the scenario's",
@@ -361,7 +359,7 @@ class RobotCfg(_Strict):
     @model_validator(mode="after")
     def _roles(self) -> RobotCfg:
         if self.leader is None:
-            for f in ("offset", "initial_relative", "control", "safety"):
+            for f in ("offset", "initial_relative", "control"):
                 if getattr(self, f) is not None:
                     raise ValueError(f"'{f}' applies only to a follower (a robot with a leader)")
         else:

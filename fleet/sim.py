@@ -2,7 +2,8 @@
 
 Fixed step ``dt`` [s].  At each instant t_k, leaders first (``formation.order``):
 
-1. a root robot takes (v, w) from its motion profile (``follower.LeaderCore``);
+1. a root robot takes (v, w) from its motion profile, through its safety filter
+   (``follower.LeaderCore``: it slows or stops for a robot in its way);
 2. a follower runs ``follower.FollowerCore.step`` (the code the follower process runs)
    on its leader's pose message and its own, stamped t_k: eq. (1) from the current poses,
    its law with the leader's *applied* (v, w) at t_k, then the actuator limits;
@@ -97,7 +98,7 @@ class Simulator:
             x, y, th = start[name]
             r = _Robot(name, cfg.leader, x, y, th)
             if cfg.leader is None:
-                r.root = build_leader(sc, name, 0.0)
+                r.root = build_leader(sc, name, 0.0, self.dt)
             else:
                 # The follower process's tick, at the simulator's step: period = dt for rate limits.
                 r.core = build_follower(sc, name, 0.0, self.dt)
@@ -145,7 +146,11 @@ class Simulator:
                     meas.publish(r.name, t, r.x, r.y, r.theta, r.v, r.w)
             for r in self.robots:
                 if r.root is not None:
-                    r.v, r.w = r.root.step(t)
+                    if r.root.safe is not None:
+                        nbs = [o.msg for o in self.robots if o is not r and o.msg is not None]
+                        r.v, r.w = r.root.step(t, r.msg, nbs)
+                    else:
+                        r.v, r.w = r.root.step(t)
                     r.msg = PoseMsg(t, r.x, r.y, r.theta, r.v, r.w, t)
                     if meas is not None:
                         meas.set_velocity(r.name, r.v, r.w)

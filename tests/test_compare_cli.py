@@ -173,7 +173,11 @@ def test_sweep_writes_summary_and_its_worst_case_replays_in_fleet_sim(tmp_path, 
 def test_sweep_of_the_paper_law_finds_the_drift(tmp_path):
     # behind_circle's slot: the paper's law does not converge from most starts (docs/paper.md), the tracking law does.
     path = ROOT / "configs/compare/behind_circle.yaml"
-    sc = scenario.load(path).model_copy(update={"step": 0.02, "duration": 40.0})
+    # The laws alone, as the paper studies them: random starts within min_distance of the leader would have the
+    # safety filter hold leader and follower apart first (then 88 % converge in 40 s, all of them in 120 s).
+    sc = scenario.load(path).model_copy(
+        update={"step": 0.02, "duration": 40.0, "safety": scenario.SafetyCfg(enabled=False)}
+    )
     ic = batch.sample_initial(sc, 200, scenario.SweepCfg(lx=(-3, 3), ly=(-3, 3), e_theta=(-1, 1), seed=1))
     paper = batch.run(scenario.with_law(sc, "li_xiao"), ic).followers["follower"].tail_err
     vt = batch.run(scenario.with_law(sc, "virtual_tracking"), ic).followers["follower"].tail_err

@@ -1,6 +1,8 @@
 """leader: drives a root robot along the scenario's motion at ``fleet.control_rate_hz``.
 
-Publishes ``cmd_vel`` = motion(t) with ``t`` = seconds since the run's start, on the grid
+Publishes ``cmd_vel`` = motion(t) with ``t`` = seconds since the run's start (through the
+safety filter, with every robot's pose, when ``safety.enabled``: it slows or stops for a robot
+in its way, as in `fleet sim`), on the grid
 ``start + k * period`` (``fleet.schedule.FixedRate``: a late tick skips the slots it
 overran and counts them as missed), and a status (``ok``; ``stopped`` after the run's
 stop order).  At exit (``Runtime.session``) it commands zero, then says ``stopped``.
@@ -10,7 +12,7 @@ from __future__ import annotations
 
 import sys
 
-from fleet import messages
+from fleet import messages, transport
 from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli, zero_commands
 from fleet.build import build_leader
 from fleet.clock import ns
@@ -25,7 +27,13 @@ def main(cfg: AgentConfig) -> int:
     keys = rt.keys
     period = 1.0 / fc.control_rate_hz
     grid = FixedRate(0.0, period)  # replaced at the run's start; the stats read whichever is current
+    own = transport.Latest(messages.decode_pose, clock.now)
+    # With the safety filter on: every robot's pose (its own routed to ``own``), so it stops for what is in its way.
+    book = transport.PoseBook(keys, (r.name for r in sc.robots), {name: own})
+    safe = sc.safety_of(name).enabled
     with rt.session(f"for leader {name}") as s:
+        if safe:
+            rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, book))
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
         st_pub = s.declare_publisher(keys.status(name))
         rt.on_exit(ExitStep.STOP_ROBOT, lambda: zero_commands(cmd_pub, clock))
@@ -33,13 +41,13 @@ def main(cfg: AgentConfig) -> int:
             ExitStep.FINAL_STATUS,
             lambda: st_pub.put(messages.encode_status(ControllerStatus(name, "leader", STOPPED, stamp=clock.now()))),
         )
-        rt.stats_at_exit(lambda: {"ticks": grid.ticks, "missed": grid.missed})
+        rt.stats_at_exit(lambda: {"ticks": grid.ticks, "missed": grid.missed, "bad_pose": book.bad + own.bad})
         rt.declare_token(s)
         st_pub.put(messages.encode_status(ControllerStatus(name, "leader", WAITING)))
         start = rt.wait_start()
         if start is None:
             return 0
-        core = build_leader(sc, name, start)
+        core = build_leader(sc, name, start, period)
         grid = FixedRate(start, period)
         every = StatusEvery(1.0 / fc.status_rate_hz)
         while rt.check():
@@ -50,7 +58,12 @@ def main(cfg: AgentConfig) -> int:
             now = clock.now()
             if not grid.on_tick(now):
                 continue  # woken early (stop order): loop to re-check
-            v, w = (0.0, 0.0) if rt.run_stopped else core.step(now)
+            if rt.run_stopped:
+                v, w = 0.0, 0.0
+            elif safe:
+                v, w = core.step(now, own.value, book.others())
+            else:
+                v, w = core.step(now)
             cmd_pub.put(messages.encode_cmd(v, w, ns(now)))
             state = STOPPED if rt.run_stopped else OK
             if every.due(now, state):
