@@ -120,6 +120,9 @@ def extrapolate(p: PoseMsg, now: float) -> tuple[float, float, float]:
     return unicycle_step(p.x, p.y, p.theta, p.v, p.w, dt)
 
 
+SLOT_AVG_S = 2.0  # [s] the slot speed's averaging time for slot_unreachable
+
+
 def nearby(sp: safety.SafetyParams, now: float, x: float, y: float, poses: Sequence[PoseMsg]) -> list[safety.Neighbour]:
     """The neighbours that can constrain a robot at (x, y) [m] at ``now`` [s], from their pose messages
     (moved to ``now``, or grown when stale: ``safety.neighbour_from_pose``).  Those beyond the
@@ -154,6 +157,7 @@ class FollowerCore:
     v_prev: float = 0.0
     w_prev: float = 0.0
     last_now: float | None = None
+    v_slot_avg: float = 0.0  # [m/s] the slot's speed |(f1, f2)|, averaged over SLOT_AVG_S
 
     def step(
         self,
@@ -212,8 +216,12 @@ class FollowerCore:
             elif f.acting:
                 notes.append(safety.ACTING)
         v_max = self.limits.v_max
-        if v_max is not None and math.hypot(o.f1, o.f2) > v_max * (1.0 + 1e-9) + 1e-12:
-            notes.append(safety.SLOT_UNREACHABLE)  # the slot moves faster than the robot may drive
+        if state == OK:
+            # A slot faster than v_max for a moment (a weaving leader swings it) is caught up later; one
+            # that stays faster (the outer slot of a fast circle) is not: flag the average over SLOT_AVG_S.
+            self.v_slot_avg += min(dt / SLOT_AVG_S, 1.0) * (math.hypot(o.f1, o.f2) - self.v_slot_avg)
+            if v_max is not None and self.v_slot_avg > v_max * (1.0 + 1e-9) + 1e-12:
+                notes.append(safety.SLOT_UNREACHABLE)  # the slot moves faster than the robot may drive
         if truth is None:
             lx, ly, eth, ex, ey = st.lx, st.ly, st.e_theta, o.ex, o.ey
         else:
