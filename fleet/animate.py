@@ -67,12 +67,13 @@ def animate(rec: Recording, out: str | Path, fps: int = 10, max_frames: int = 20
 
     def at(n: str, t: float) -> int:
         ts = rec.poses[n]["t"]
-        return int(min(np.searchsorted(ts, t), ts.size - 1))
+        return min(int(np.searchsorted(ts, t)), ts.size - 1)
 
     def draw(t: float):
         for n in names:
             p, i = rec.poses[n], at(n, t)
-            tris[n].set_xy(_triangle(p["x"][i], p["y"][i], p["theta"][i], size))
+            tris[n].set_xy(_triangle(  # type: ignore[attr-defined]  # a Polygon; the stubs say Patch
+p["x"][i], p["y"][i], p["theta"][i], size))
             j = at(n, t - trail_s)
             trails[n].set_data(p["x"][j : i + 1], p["y"][j : i + 1])
         for f in rec.followers:

@@ -25,14 +25,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from fleet import formation, safety
 from fleet.build import build_follower, build_leader, build_motion, initial_poses
-from fleet.follower import control_step
+from fleet.follower import FollowerCore, LeaderCore, control_step
 from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
 from fleet.model import follower_from_relative, relative_coordinates, unicycle_core, unicycle_step
+from fleet.motion import Motion
 from fleet.ops import NumpyOps
 from fleet.safety import Neighbour
 from fleet.scenario import RelativeCfg, Scenario, SweepCfg
@@ -107,7 +109,21 @@ class BatchResult:
 
 
 class _B:
+    """One robot in the batch: pose, sin/cos of its heading and applied (v, w), floats (a root without a
+    filter) or arrays over samples; a follower's tick (``core``) or a root's (``motion``, ``root``)."""
+
     __slots__ = ("c", "core", "flag", "lead", "motion", "name", "root", "s", "th", "v", "w", "x", "y")
+    c: Any
+    s: Any
+    th: Any
+    v: Any
+    w: Any
+    x: Any
+    y: Any
+    flag: Any
+    core: FollowerCore
+    motion: Motion | None
+    root: LeaderCore
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -245,7 +261,9 @@ def _run(
                     f = safety.apply(NumpyOps, sp, b.x, b.y, b.th, b.v, v + 0.0 * b.x, w + 0.0 * b.x, dt, nbs)
                     b.v, b.w = f.v, f.w
                 continue
-            lead, core = b.lead, b.core
+            lead_b, core = b.lead, b.core
+            assert lead_b is not None  # a follower (no motion) has its leader
+            lead = lead_b
             nbs = (
                 [Neighbour(o.x, o.y, o.v * o.c, o.v * o.s, 0.0, False) for o in robots if o is not b]
                 if core.safe is not None
@@ -288,6 +306,7 @@ def _run(
     out: dict[str, FollowerBatch] = {}
     t_next = np.append(t_rec, np.nan)
     for b in followers:
+        assert b.lead is not None
         a = acc[b.name]
         la = a["last_above"]
         conv = np.where(la < 0, t0, np.where(la == n_rec - 1, np.nan, t_next[np.minimum(la + 1, n_rec)]))

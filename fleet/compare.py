@@ -398,7 +398,7 @@ def run_sweep(
         arrays.update({f"{name}.lx0": lx, f"{name}.ly0": ly, f"{name}.e_theta0": eth})
         for key in ("final_err", "tail_err", "rms_err", "conv_time", "peak_v", "peak_w", "min_gap", "flag_frac"):
             arrays[f"{name}.{key}"] = getattr(f, key)
-    np.savez_compressed(out / "sweep.npz", **arrays)
+    np.savez_compressed(out / "sweep.npz", **arrays)  # type: ignore[arg-type]  # numpy's stub types **kwds as bool
     wsc = batch.scenario_for_sample(sc, ic, worst)
     if duration is not None:
         wsc = wsc.model_copy(update={"duration": duration})

@@ -68,6 +68,8 @@ class LawOut(NamedTuple):
 class ControlLaw(Protocol):
     """The one interface every formation law implements."""
 
+    flag_note: ClassVar[str]  # the note a set ``LawOut.flag`` stands for
+
     @property
     def name(self) -> str: ...
 

@@ -29,7 +29,7 @@ Pure: encoding and decoding only, no I/O, no clock.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import orjson
 
@@ -242,7 +242,7 @@ def formation_record(
 def encode_formation(rec: FormationRecord) -> bytes:
     """A formation record as JSON (orjson, in C: `fleet sim` writes one per follower-step)."""
     d: dict[str, Any] = dict(zip(FORMATION_FIELDS, rec, strict=True))
-    if not math.isfinite(sum(rec[:_N_NUMERIC])):
+    if not math.isfinite(sum(cast(tuple[float, ...], rec[:_N_NUMERIC]))):
         # JSON has no inf/NaN; only an unbounded law term (eq. 42's beta) can get here.
         for k in FORMATION_NUMERIC:
             d[k] = _finite(d[k])
@@ -253,7 +253,7 @@ def encode_formation(rec: FormationRecord) -> bytes:
 def decode_formation(data: bytes | str) -> FormationRecord:
     d = _obj(data)
     nums = [_num(d, k) for k in FORMATION_NUMERIC]
-    return FormationRecord(*nums, _str(d, "leader"), _str(d, "law", ""), _str(d, "state", "ok"), _str(d, "note", ""))
+    return FormationRecord._make([*nums, _str(d, "leader"), _str(d, "law", ""), _str(d, "state", "ok"), _str(d, "note", "")])
 
 
 # --------------------------------------------------------------------------- status
@@ -293,11 +293,10 @@ class ControllerStatus(NamedTuple):
 def encode_status(s: ControllerStatus) -> bytes:
     d: dict[str, Any] = {"v_schema": SCHEMA_VERSION}
     for k, v in zip(ControllerStatus._fields, s, strict=True):
-        if k == "stamp":
-            if v is not None:
-                d["stamp_ns"] = round(v * 1e9)
-        elif v is not None:
+        if v is not None and k != "stamp":
             d[k] = _finite(v) if isinstance(v, float) else v
+    if s.stamp is not None:
+        d["stamp_ns"] = round(s.stamp * 1e9)
     return orjson.dumps(d)
 
 
@@ -341,11 +340,10 @@ class RobotStatus(NamedTuple):
 def encode_robot_status(s: RobotStatus) -> bytes:
     d: dict[str, Any] = {"v_schema": SCHEMA_VERSION}
     for k, v in zip(RobotStatus._fields, s, strict=True):
-        if k == "stamp":
-            if v is not None:
-                d["stamp_ns"] = round(v * 1e9)
-        elif v is not None:
+        if v is not None and k != "stamp":
             d[k] = v
+    if s.stamp is not None:
+        d["stamp_ns"] = round(s.stamp * 1e9)
     return orjson.dumps(d)
 
 

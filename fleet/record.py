@@ -153,7 +153,7 @@ class SimSink:
         self._form_log: dict[str, Callable[[bytes, int], None]] = {}
         self._scene_dt = 1.0 / scene_hz if scene_hz > 0 else math.inf
         self._next_scene = 0.0
-        self._builder = None
+        self._builder: Any = None  # a fleet.foxglove.SceneBuilder once the first scene is due
         self._poses: dict[str, tuple[float, float, float]] = {}
         self._slots: dict[str, tuple[str, float, float]] = {}
 

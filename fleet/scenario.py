@@ -15,6 +15,7 @@ from __future__ import annotations
 import ast
 import math
 import operator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -35,7 +36,7 @@ class ScenarioError(Exception):
 
 # --------------------------------------------------------------------------- numbers
 
-_OPS = {
+_OPS: dict[type[ast.AST], Callable[..., float]] = {
     ast.Add: operator.add,
     ast.Sub: operator.sub,
     ast.Mult: operator.mul,
@@ -577,7 +578,7 @@ def parse(text: str, path: str = "<scenario>") -> Scenario:
     except ValidationError as e:
         err = e.errors()[0]
         loc = tuple(err["loc"])
-        raise ScenarioError(path, _reason(err), *_locate(root, loc)) from None
+        raise ScenarioError(path, _reason(dict(err)), *_locate(root, loc)) from None
 
     def fail(loc: tuple[Any, ...], reason: str) -> ScenarioError:
         return ScenarioError(path, reason, *_locate(root, loc))

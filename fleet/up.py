@@ -101,8 +101,12 @@ class RobotStatus:
         state, text = d.state, d.text
         now = time.monotonic()
         prev = self.last.get(robot)
-        same = prev is not None and prev[:2] == (state, text)
-        if same and (state not in ("connecting", "arming") or now - prev[2] < self.REPEAT_S):
+        # the same line again only for a wait that goes on, every REPEAT_S
+        if (
+            prev is not None
+            and prev[:2] == (state, text)
+            and (state not in ("connecting", "arming") or now - prev[2] < self.REPEAT_S)
+        ):
             return
         self.last[robot] = (state, text, now)
         took = f" ({d.elapsed_s:.0f} s)" if d.elapsed_s is not None else ""
