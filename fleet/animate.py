@@ -72,8 +72,11 @@ def animate(rec: Recording, out: str | Path, fps: int = 10, max_frames: int = 20
     def draw(t: float):
         for n in names:
             p, i = rec.poses[n], at(n, t)
-            tris[n].set_xy(_triangle(  # type: ignore[attr-defined]  # a Polygon; the stubs say Patch
-p["x"][i], p["y"][i], p["theta"][i], size))
+            tris[n].set_xy(
+                _triangle(  # type: ignore[attr-defined]  # a Polygon; the stubs say Patch
+                    p["x"][i], p["y"][i], p["theta"][i], size
+                )
+            )
             j = at(n, t - trail_s)
             trails[n].set_data(p["x"][j : i + 1], p["y"][j : i + 1])
         for f in rec.followers:
