@@ -52,10 +52,12 @@ def animate(rec: Recording, out: str | Path, fps: int = 10, max_frames: int = 20
     ax.set_xlabel("x [m, east]")
     ax.set_ylabel("y [m, north]")
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    tris, trails, slots, links = {}, {}, {}, {}
+    tris: dict[str, Polygon] = {}
+    trails, slots, links = {}, {}, {}
     for i, n in enumerate(names):
         col = colors[i % len(colors)]
-        tris[n] = ax.add_patch(Polygon(_triangle(0, 0, 0, size), closed=True, color=col, label=n))
+        tris[n] = Polygon(_triangle(0, 0, 0, size), closed=True, color=col, label=n)
+        ax.add_patch(tris[n])
         (trails[n],) = ax.plot([], [], "-", color=col, lw=1, alpha=0.6)
     for i, f in enumerate(rec.followers):
         col = colors[names.index(f) % len(colors)] if f in names else colors[i % len(colors)]
@@ -72,11 +74,7 @@ def animate(rec: Recording, out: str | Path, fps: int = 10, max_frames: int = 20
     def draw(t: float):
         for n in names:
             p, i = rec.poses[n], at(n, t)
-            tris[n].set_xy(
-                _triangle(  # type: ignore[attr-defined]  # a Polygon; the stubs say Patch
-                    p["x"][i], p["y"][i], p["theta"][i], size
-                )
-            )
+            tris[n].set_xy(_triangle(p["x"][i], p["y"][i], p["theta"][i], size))
             j = at(n, t - trail_s)
             trails[n].set_data(p["x"][j : i + 1], p["y"][j : i + 1])
         for f in rec.followers:

@@ -253,7 +253,9 @@ def encode_formation(rec: FormationRecord) -> bytes:
 def decode_formation(data: bytes | str) -> FormationRecord:
     d = _obj(data)
     nums = [_num(d, k) for k in FORMATION_NUMERIC]
-    return FormationRecord._make([*nums, _str(d, "leader"), _str(d, "law", ""), _str(d, "state", "ok"), _str(d, "note", "")])
+    return FormationRecord._make(
+        [*nums, _str(d, "leader"), _str(d, "law", ""), _str(d, "state", "ok"), _str(d, "note", "")]
+    )
 
 
 # --------------------------------------------------------------------------- status
