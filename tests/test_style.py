@@ -1,4 +1,4 @@
-"""The code base stays ruff clean (lint and format)."""
+"""The code base stays ruff clean (lint and format) and mypy clean (pyproject's [tool.mypy])."""
 
 import shutil
 import subprocess
@@ -27,4 +27,10 @@ def test_ruff_check():
 
 def test_ruff_format():
     p = subprocess.run([*_ruff(), "format", "--check", "."], cwd=ROOT, capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
+def test_mypy():
+    # mypy is a test dependency ('.[test]'): run it from this interpreter, so a missing install fails loudly.
+    p = subprocess.run([sys.executable, "-m", "mypy"], cwd=ROOT, capture_output=True, text=True)
     assert p.returncode == 0, p.stdout + p.stderr
