@@ -439,8 +439,8 @@ def read(path: str | Path) -> Recording:
             cols, log_time = cols[:, order], log_time[order]
         rec.poses[robot] = {k: cols[i] for i, k in enumerate(messages.POSE_FIELDS)}
         rec.poses[robot]["log_time"] = log_time
-    for robot, parts in form_in.items():
-        rows, _ = _decode([d for ds in parts for d in ds] if len(parts) > 1 else parts[0])
+    for robot, fparts in form_in.items():
+        rows, _ = _decode([d for ds in fparts for d in ds] if len(fparts) > 1 else fparts[0])
         if not rows:
             continue
         cols = _columns(rows, messages.FORMATION_NUMERIC, math.nan)
