@@ -65,6 +65,9 @@ class LawOut(NamedTuple):
     flag: Any
 
 
+_new = tuple.__new__  # a NamedTuple from a tuple, without its slower keyword __new__ (every step makes one)
+
+
 class ControlLaw(Protocol):
     """The one interface every formation law implements."""
 
@@ -238,7 +241,7 @@ class LiXiao(LawBase):
         g = self.gains
         w = w_l - g.k1 * e_theta - (g.k2 / big_e) * ey * ey * sg
         v = g.k3 * (ex * ce - ey * se) + beta
-        return LawOut(v, w, ex, ey, beta, f1, f2, fired)
+        return _new(LawOut, (v, w, ex, ey, beta, f1, f2, fired))
 
     @classmethod
     def from_config(cls, c: Any) -> LiXiao:
@@ -406,7 +409,7 @@ class VirtualTracking(LawBase):
     def core(self, m: Any, lx: Any, ly: Any, e_theta: Any, v_l: Any, w_l: Any, off: DesiredOffset) -> LawOut:
         """``flag``: the slot stands still (v_r < v_stop)."""
         v, w, ex, ey, f1, f2, v_r = virtual_tracking_core(m, lx, ly, e_theta, v_l, w_l, off, self.gains)
-        return LawOut(v, w, ex, ey, 0.0, f1, f2, v_r < self.gains.v_stop)
+        return _new(LawOut, (v, w, ex, ey, 0.0, f1, f2, v_r < self.gains.v_stop))
 
     @classmethod
     def from_config(cls, c: Any) -> VirtualTracking:
@@ -514,7 +517,7 @@ class DesaiLpsi(LawBase):
     def core(self, m: Any, lx: Any, ly: Any, e_theta: Any, v_l: Any, w_l: Any, off: DesiredOffset) -> LawOut:
         """``flag``: a singularity was guarded."""
         v, w, ex, ey, f1, f2, singular = desai_lpsi_core(m, lx, ly, e_theta, v_l, w_l, off, self.gains)
-        return LawOut(v, w, ex, ey, 0.0, f1, f2, singular)
+        return _new(LawOut, (v, w, ex, ey, 0.0, f1, f2, singular))
 
     @classmethod
     def from_config(cls, c: Any) -> DesaiLpsi:

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from fleet import safety
-from fleet.control import Command, ControlLaw, LawOut, Limits, lyapunov
+from fleet.control import ControlLaw, LawOut, Limits
 from fleet.messages import (
     LEADER_LOST,
     OK,
@@ -100,16 +100,16 @@ def control_step(
     xl, yl, sl, cl, thl, vl, wl = leader
     lx, ly, eth = relative_core(m, xl, yl, sl, cl, thl, own[0], own[1], own[2])
     o = law.core(m, lx, ly, eth, vl, wl, off)
-    good = m.isfinite(o.v) & m.isfinite(o.w)
-    v_law = m.where(good, o.v, 0.0)
-    w_law = m.where(good, o.w, 0.0)
+    v_law, w_law = o.v, o.w
     f = None
     if safe is not None:
+        good = m.isfinite(v_law) & m.isfinite(w_law)  # the filter's arithmetic must not see NaN either
+        v_law, w_law = m.where(good, v_law, 0.0), m.where(good, w_law, 0.0)
         f = safety.apply(m, safe, own[0], own[1], own[2], v_prev, v_law, w_law, dt, list(neighbours))
         v_law, w_law = f.v, f.w
     v, w = limits.apply(v_law, w_law, v_prev, w_prev, dt, m)
     good = m.isfinite(v) & m.isfinite(w)
-    return Step(lx, ly, eth, o, f, m.where(good, v, 0.0), m.where(good, w, 0.0))
+    return _new(Step, (lx, ly, eth, o, f, m.where(good, v, 0.0), m.where(good, w, 0.0)))
 
 
 def extrapolate(p: PoseMsg, now: float) -> tuple[float, float, float]:
@@ -118,6 +118,13 @@ def extrapolate(p: PoseMsg, now: float) -> tuple[float, float, float]:
     if dt <= 0.0 or (p.v == 0.0 and p.w == 0.0):
         return p.x, p.y, p.theta
     return unicycle_step(p.x, p.y, p.theta, p.v, p.w, dt)
+
+
+_new = tuple.__new__  # NamedTuples from tuples, without their slower keyword __new__: the hot path
+
+
+def _join(note: str, flag: str) -> str:
+    return f"{note},{flag}" if note else flag
 
 
 SLOT_AVG_S = 2.0  # [s] the slot speed's averaging time for slot_unreachable
@@ -186,10 +193,10 @@ class FollowerCore:
         if leader is None or own is None:
             self.v_prev = self.w_prev = 0.0
             return Tick(0.0, 0.0, state, None)
-        if state == OK and self.latency_compensation:
+        if state == OK and self.latency_compensation and (leader.stamp < now or own.stamp < now):
             xl, yl, thl = extrapolate(leader, now)
             own_xyt = extrapolate(own, now)
-        else:
+        else:  # a failsafe acts on the poses as they are; a pose stamped now needs no moving
             xl, yl, thl = leader.x, leader.y, leader.theta
             own_xyt = (own.x, own.y, own.theta)
         t = now - self.start
@@ -206,31 +213,30 @@ class FollowerCore:
         self.v_prev, self.w_prev = v, w
         o = st.law
         f = st.safe
-        notes = [law.flag_note] if o.flag else []
+        note = law.flag_note if o.flag else ""
         if f is None:
             v_safe, w_safe, d_min = o.v, o.w, -1.0
         else:
             v_safe, w_safe, d_min = f.v, f.w, f.d_min
-            if f.blocked:
-                notes.append(safety.BLOCKED)
-            elif f.acting:
-                notes.append(safety.ACTING)
+            if f.blocked or f.acting:
+                note = _join(note, safety.BLOCKED if f.blocked else safety.ACTING)
         v_max = self.limits.v_max
-        if state == OK:
+        if state == OK and v_max is not None:
             # A slot faster than v_max for a moment (a weaving leader swings it) is caught up later; one
             # that stays faster (the outer slot of a fast circle) is not: flag the average over SLOT_AVG_S.
             self.v_slot_avg += min(dt / SLOT_AVG_S, 1.0) * (math.hypot(o.f1, o.f2) - self.v_slot_avg)
-            if v_max is not None and self.v_slot_avg > v_max * (1.0 + 1e-9) + 1e-12:
-                notes.append(safety.SLOT_UNREACHABLE)  # the slot moves faster than the robot may drive
+            if self.v_slot_avg > v_max * (1.0 + 1e-9) + 1e-12:
+                note = _join(note, safety.SLOT_UNREACHABLE)  # the slot moves faster than the robot may drive
         if truth is None:
             lx, ly, eth, ex, ey = st.lx, st.ly, st.e_theta, o.ex, o.ey
         else:
             lt, ot = truth
             lx, ly, eth = relative_coordinates(lt.x, lt.y, lt.theta, ot.x, ot.y, ot.theta)
             ex, ey = off.lx_d - lx, off.ly_d - ly
-        cmd = Command(o.v, o.w, ex, ey, eth, o.beta, lyapunov(ex, ey, eth), o.f1, o.f2, ",".join(notes))
-        rec = formation_record(t, lx, ly, off, cmd, v_safe, w_safe, v, w, d_min, self.leader, law.name, state)
-        return Tick(v, w, state, rec)
+        rec = formation_record(
+            t, lx, ly, off, ex, ey, eth, o, v_safe, w_safe, v, w, d_min, self.leader, law.name, state, note
+        )
+        return _new(Tick, (v, w, state, rec))
 
 
 @dataclass(slots=True)

@@ -29,7 +29,7 @@ Pure: encoding and decoding only, no I/O, no clock.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple, cast
+from typing import Any, NamedTuple
 
 import orjson
 
@@ -211,7 +211,9 @@ class FormationRecord(NamedTuple):
 FORMATION_FIELDS: tuple[str, ...] = FormationRecord._fields
 FORMATION_TEXT = ("leader", "law", "state", "note")
 FORMATION_NUMERIC: tuple[str, ...] = tuple(k for k in FORMATION_FIELDS if k not in FORMATION_TEXT)
-_N_NUMERIC = len(FORMATION_NUMERIC)
+
+
+_new = tuple.__new__  # builds a NamedTuple from a tuple without its keyword-checking __new__ (the hot path)
 
 
 def formation_record(
@@ -219,7 +221,10 @@ def formation_record(
     lx: float,
     ly: float,
     off: Any,
-    cmd: Any,
+    ex: float,
+    ey: float,
+    e_theta: float,
+    law_out: Any,
     v_safe: float,
     w_safe: float,
     v_cmd: float,
@@ -228,26 +233,30 @@ def formation_record(
     leader: str,
     law: str,
     state: str,
+    note: str,
 ) -> FormationRecord:
-    """The one builder: from eq. (1)'s (lx, ly), the desired offset ``off`` (``offset.DesiredOffset``,
-    eqs. 3-5), the law's output ``cmd`` (``control.Command``, whose note becomes the record's), the
-    safety filter's output and what the robot is told."""
-    ex, ey = cmd.ex, cmd.ey
-    return FormationRecord(
-        t, lx, ly, off.lx_d, off.ly_d, off.l, off.phi, ex, ey, math.hypot(ex, ey), cmd.e_theta, cmd.V,
-        cmd.beta, cmd.f1, cmd.f2, cmd.v, cmd.w, v_safe, w_safe, v_cmd, w_cmd, d_min, leader, law, state, cmd.note,
-    )  # fmt: skip
+    """The one builder: from eq. (1)'s (lx, ly) and e_theta, the desired offset ``off``
+    (``offset.DesiredOffset``, eqs. 3-5), the errors ``ex``, ``ey``, the law's output ``law_out``
+    (``control.LawOut``: its command, beta, f1, f2), the safety filter's output and what the robot
+    is told.  dist and V (eq. 26) are computed here."""
+    V = 0.5 * math.log1p(ex * ex + ey * ey) + 0.5 * e_theta * e_theta
+    return _new(FormationRecord, (
+        t, lx, ly, off.lx_d, off.ly_d, off.l, off.phi, ex, ey, math.hypot(ex, ey), e_theta, V, law_out.beta,
+        law_out.f1, law_out.f2, law_out.v, law_out.w, v_safe, w_safe, v_cmd, w_cmd, d_min, leader, law, state, note,
+    ))  # fmt: skip
 
 
 def encode_formation(rec: FormationRecord) -> bytes:
     """A formation record as JSON (orjson, in C: `fleet sim` writes one per follower-step)."""
-    d: dict[str, Any] = dict(zip(FORMATION_FIELDS, rec, strict=True))
-    if not math.isfinite(sum(cast(tuple[float, ...], rec[:_N_NUMERIC]))):
-        # JSON has no inf/NaN; only an unbounded law term (eq. 42's beta) can get here.
+    d: dict[str, Any] = dict(zip(FORMATION_FIELDS, rec))
+    d["v_schema"] = SCHEMA_VERSION
+    data = orjson.dumps(d)
+    if b":null" in data:  # orjson writes inf and NaN as null (a string value would read :"null")
+        # JSON has no inf/NaN; only an unbounded law term (eq. 42's beta) can get here: clip it.
         for k in FORMATION_NUMERIC:
             d[k] = _finite(d[k])
-    d["v_schema"] = SCHEMA_VERSION
-    return orjson.dumps(d)
+        data = orjson.dumps(d)
+    return data
 
 
 def decode_formation(data: bytes | str) -> FormationRecord:

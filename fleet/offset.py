@@ -35,15 +35,18 @@ def desired(l_d: float, l_d_dot: float, phi_d: float, phi_d_dot: float) -> Desir
     """Eqs. (3)-(5): Cartesian desired offset and its rates from the polar one."""
     c = math.cos(phi_d)
     s = math.sin(phi_d)
-    return DesiredOffset(
-        l_d,
-        l_d_dot,
-        phi_d,
-        phi_d_dot,
-        l_d * c,
-        l_d * s,
-        l_d_dot * c - l_d * phi_d_dot * s,
-        l_d_dot * s + l_d * phi_d_dot * c,
+    return tuple.__new__(
+        DesiredOffset,
+        (
+            l_d,
+            l_d_dot,
+            phi_d,
+            phi_d_dot,
+            l_d * c,
+            l_d * s,
+            l_d_dot * c - l_d * phi_d_dot * s,
+            l_d_dot * s + l_d * phi_d_dot * c,
+        ),
     )
 
 

@@ -36,6 +36,8 @@ from fleet.messages import OK, FormationRecord, PoseMsg
 from fleet.model import unicycle_step
 from fleet.scenario import Scenario
 
+_new = tuple.__new__  # a PoseMsg from a tuple, without the NamedTuple's slower keyword __new__
+
 
 class Sink(Protocol):
     """Where the simulator's records go (the recording contract's two channels)."""
@@ -136,31 +138,38 @@ class Simulator:
         res.followers = summ
         recs: dict[str, FormationRecord] = {}
         meas = self.meas
+        robots = self.robots
+        # With a safety filter anywhere, every robot hears every other: each needs its pose message at the
+        # start of the step.  Otherwise only a robot with followers does, once it has stepped.
+        hear_all = any((r.root or r.core).safe is not None for r in robots)  # type: ignore[union-attr]
+        heard = {r.lead.name for r in robots if r.lead is not None}
+        summs = [summ.get(r.name) for r in robots]
         for k in range(n + 1):
             t = k * dt
-            for r in self.robots:
-                # Every robot's pose message at t_k; a robot stepped below replaces its own with the (v, w)
-                # it applies from t_k, so later robots hear the leaders' new commands, as in `fleet up`.
-                r.msg = PoseMsg(t, r.x, r.y, r.theta, r.v, r.w, t)
-                if meas is not None:
-                    meas.publish(r.name, t, r.x, r.y, r.theta, r.v, r.w)
-            for r in self.robots:
+            recording = sink is not None and k % every == 0
+            if hear_all or meas is not None:
+                for r in robots:
+                    # Every robot's pose message at t_k; a robot stepped below replaces its own with the (v, w)
+                    # it applies from t_k, so later robots hear the leaders' new commands, as in `fleet up`.
+                    r.msg = _new(PoseMsg, (t, r.x, r.y, r.theta, r.v, r.w, t))
+                    if meas is not None:
+                        meas.publish(r.name, t, r.x, r.y, r.theta, r.v, r.w)
+            for r, s in zip(robots, summs, strict=True):
                 if r.root is not None:
                     if r.root.safe is not None:
-                        nbs = [o.msg for o in self.robots if o is not r and o.msg is not None]
+                        nbs = [o.msg for o in robots if o is not r and o.msg is not None]
                         r.v, r.w = r.root.step(t, r.msg, nbs)
                     else:
                         r.v, r.w = r.root.step(t)
-                    r.msg = PoseMsg(t, r.x, r.y, r.theta, r.v, r.w, t)
+                    r.msg = _new(PoseMsg, (t, r.x, r.y, r.theta, r.v, r.w, t))
                     if meas is not None:
                         meas.set_velocity(r.name, r.v, r.w)
                     continue
                 lead, core = r.lead, r.core
-                assert lead is not None and lead.msg is not None and core is not None
-                own = r.msg
-                assert own is not None
+                own = r.msg if hear_all or meas is not None else _new(PoseMsg, (t, r.x, r.y, r.theta, r.v, r.w, t))
+                assert lead is not None and lead.msg is not None and core is not None and own is not None and s
                 # The safety filter hears every other robot (true poses, also under `measurement:`).
-                nbs = [o.msg for o in self.robots if o is not r and o.msg is not None] if core.safe else []
+                nbs = [o.msg for o in robots if o is not r and o.msg is not None] if core.safe else []
                 if meas is None:
                     tick = core.step(t, lead.msg, own, neighbours=nbs)
                 else:
@@ -171,23 +180,26 @@ class Simulator:
                 rec = tick.record
                 assert rec is not None  # the simulator always has both poses
                 v, w = tick.v, tick.w
-                s = summ[r.name]
-                if tick.state == OK and (v != rec.v_law or w != rec.w_law):
-                    s.saturated_steps += 1
+                if tick.state == OK and (v != rec.v_safe or w != rec.w_safe):
+                    s.saturated_steps += 1  # the limits changed what they were given
                 r.v, r.w = v, w
-                r.msg = PoseMsg(t, r.x, r.y, r.theta, v, w, t)
+                if hear_all or r.name in heard:
+                    r.msg = _new(PoseMsg, (t, r.x, r.y, r.theta, v, w, t))
                 if meas is not None:
                     meas.set_velocity(r.name, v, w)
                 err = rec.dist
                 s.final_error, s.final_e_theta = err, rec.e_theta
                 if err > s.max_error:
                     s.max_error = err
-                s.peak_v = max(s.peak_v, abs(v))
-                s.peak_w = max(s.peak_w, abs(w))
+                if abs(v) > s.peak_v:
+                    s.peak_v = abs(v)
+                if abs(w) > s.peak_w:
+                    s.peak_w = abs(w)
                 s.steps += 1
-                if sink is not None and k % every == 0:
+                if recording:
                     recs[r.name] = rec
-            if sink is not None and k % every == 0:
+            if recording:
+                assert sink is not None
                 for r in self.robots:
                     sink.pose(r.name, t, r.x, r.y, r.theta, r.v, r.w)
                 for name, rec in recs.items():
@@ -196,6 +208,6 @@ class Simulator:
                 if end_step is not None:
                     end_step(t)
             if k < n:
-                for r in self.robots:
+                for r in robots:
                     r.x, r.y, r.theta = unicycle_step(r.x, r.y, r.theta, r.v, r.w, dt)
         return res
