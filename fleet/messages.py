@@ -248,7 +248,7 @@ def formation_record(
 
 def encode_formation(rec: FormationRecord) -> bytes:
     """A formation record as JSON (orjson, in C: `fleet sim` writes one per follower-step)."""
-    d: dict[str, Any] = dict(zip(FORMATION_FIELDS, rec))
+    d: dict[str, Any] = dict(zip(FORMATION_FIELDS, rec, strict=True))
     d["v_schema"] = SCHEMA_VERSION
     data = orjson.dumps(d)
     if b":null" in data:  # orjson writes inf and NaN as null (a string value would read :"null")
