@@ -1,17 +1,10 @@
 """The data contract: every payload the fleet sends, records or reads, in one module.
 
-One named type per payload, one encoder and one strict decoder for each:
-
-=================  ==============================  =========================================
-payload            type                            key (docs/zenoh.md has the key table)
-=================  ==============================  =========================================
-pose               ``PoseMsg``                     ``<ns>/<robot>/pose``
-velocity command   ``CmdVel``                      ``<ns>/<robot>/cmd_vel``
-formation record   ``FormationRecord``             ``<ns>/<robot>/formation``
-controller status  ``ControllerStatus``            ``<ns>/<robot>/status``
-robot-agent status ``RobotStatus``                 ``<ns>/<robot>/status/robot``
-run control        ``RunStart`` / ``RunStop``      ``<ns>/_run/start`` / ``<ns>/_run/stop``
-=================  ==============================  =========================================
+One named type per payload, one encoder and one strict decoder for each: ``PoseMsg``,
+``CmdVel``, ``FormationRecord`` (with its one builder, ``formation_record``),
+``ControllerStatus``, ``RobotStatus``, ``RunStart`` / ``RunStop``.  Which key carries which
+payload, who publishes and who listens: the key table in docs/zenoh.md (the only place the
+keys are listed; ``transport.Keys`` builds them).
 
 The recording (MCAP) carries the pose and formation payloads with the JSON schemas
 below (``POSE_SCHEMA``, ``FORMATION_SCHEMA``); docs/design.md states the recording

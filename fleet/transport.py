@@ -1,14 +1,8 @@
 """Zenoh sessions, key expressions and the shared transport flags.
 
-Keys (``ns`` = the scenario's ``fleet.namespace``, ``fleet`` by default):
-
-  <ns>/<robot>/pose            pose message (messages.encode_pose_stamped), from the robot
-  <ns>/<robot>/cmd_vel         velocity command, from the robot's controller
-  <ns>/<robot>/formation       a follower's formation record (the recording contract)
-  <ns>/<robot>/status          a controller's live state (fleet up's display, downstream followers)
-  <ns>/<robot>/status/robot    a robot agent's own state (mavlink_bridge: connecting, arming, ok, takeover, ...)
-  <ns>/<robot>/alive/<kind>    liveliness token of each agent process of that robot
-  <ns>/_run/start, _run/stop   run control from `fleet up`; <ns>/_run/alive/<kind> for run-level agents
+Keys: ``Keys`` builds every key expression (``ns`` = the scenario's ``fleet.namespace``,
+``fleet`` by default); the key table in docs/zenoh.md says which payload each carries
+(``fleet.messages``), who publishes it and who listens.
 
 Every process defines its transport the same way (``add_args``: ``--mode``,
 ``--connect``, ``--listen``, ``--multicast``) and opens one session with
