@@ -74,6 +74,7 @@ def build_safety(sc: Scenario, name: str, period: float) -> safety.SafetyParams 
         latency=period,
         stale_after=sc.fleet.stale_after,
         growth_speed=cfg.growth_speed if cfg.growth_speed is not None else top_speed(sc),
+        stale_horizon=cfg.stale_horizon,
         v_cap=None if lim.v_max is None else max(lim.v_max, abs(lim.v_min or 0.0)),
     )
 

@@ -138,8 +138,9 @@ def nearby(sp: safety.SafetyParams, now: float, x: float, y: float, poses: Seque
     for n in poses:
         age = now - n.stamp
         if age > sp.stale_after:
-            # its last pose, grown by how far it could have gone; the growth counts as approach
-            slack, speed = sp.growth_speed * age, sp.growth_speed
+            # its last pose, grown by how far it could have gone; the growth counts as approach while it grows
+            slack = sp.growth_speed * min(age, sp.stale_horizon)
+            speed = sp.growth_speed if age < sp.stale_horizon else 0.0
         else:
             slack, speed = abs(n.v) * max(age, 0.0), abs(n.v)  # extrapolation moves it this far at most
         if math.hypot(n.x - x, n.y - y) - slack > safety.reach(sp, speed):

@@ -59,7 +59,10 @@ class SafetyParams:
     can count on (the limits' a_max; None: it can stop within one step); ``w_max`` [rad/s]
     its turn-rate limit (None: unlimited); ``latency`` T [s]: one control period;
     ``stale_after`` [s]: a neighbour's pose older than this is grown by
-    ``growth_speed`` [m/s] times its age and its growth counts as approach; ``v_cap`` [m/s]
+    ``growth_speed`` [m/s] times its age, up to ``stale_horizon`` [s] of it (how long a robot
+    cut off may keep moving before its own failsafe stops it: ArduPilot Rover's GUIDED timeout
+    is 3 s, sim_robot's ``fleet.cmd_timeout`` 0.5 s), and while it grows the growth counts as
+    approach; ``v_cap`` [m/s]
     the speed limit either way: a bound beyond it is no bound (the limits hold it anyway), so
     the filter is not said to act where only the limits do.
     """
@@ -72,10 +75,11 @@ class SafetyParams:
     latency: float = 0.02
     stale_after: float = 0.5
     growth_speed: float = 2.0
+    stale_horizon: float = 3.0
     v_cap: float | None = None  # [m/s] the fastest the limits let it drive (either way); None: unlimited
 
     def __post_init__(self) -> None:
-        for k in ("min_distance", "sensing_radius", "gain", "latency", "stale_after", "growth_speed"):
+        for k in ("min_distance", "sensing_radius", "gain", "latency", "stale_after", "growth_speed", "stale_horizon"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{k} must be a finite number > 0, got {v!r}")
@@ -204,10 +208,11 @@ def neighbour_from_pose(
     p: SafetyParams, now: float, x: float, y: float, theta: float, v: float, w: float, stamp: float
 ) -> Neighbour:
     """A neighbour from its pose message at ``now`` [s]: moved along its arc to ``now`` when fresh,
-    grown by ``growth_speed`` times its age when older than ``stale_after``."""
+    grown by ``growth_speed`` times its age (up to ``stale_horizon``) when older than ``stale_after``."""
     age = now - stamp
     if age > p.stale_after:
-        return Neighbour(x, y, 0.0, 0.0, p.growth_speed * age, True)
+        # Not ignored: somewhere within how far it could have gone; growing (approaching) until the horizon.
+        return Neighbour(x, y, 0.0, 0.0, p.growth_speed * min(age, p.stale_horizon), age < p.stale_horizon)
     if age > 0.0 and (v != 0.0 or w != 0.0):
         from fleet.model import unicycle_step
 

@@ -329,6 +329,11 @@ class SafetyCfg(_Strict):
     gain: PosNum = Field(
         2.0, le=1000.0, description="barrier gain gamma [1/s]: a gap to min_distance closes at most at gamma * gap"
     )
+    stale_horizon: PosNum = Field(
+        3.0,
+        description="how long a robot not heard from may keep moving [s] (ArduPilot Rover's GUIDED timeout is "
+        "3 s): its last pose grows by growth_speed for that long, then stays that size",
+    )
     growth_speed: PosNum | None = Field(
         None,
         description="how fast a robot not heard from for fleet.stale_after may have moved [m/s]; default: the "

@@ -56,6 +56,7 @@ FILE_TIERS = {
     "test_report.py": "unit",
     "test_scenario_errors.py": "unit",  # (mixed) the CLI tests take fleet_cmd
     "test_safety.py": "unit",
+    "test_safety_fleet.py": "system",
     "test_schedule.py": "unit",
     "test_sim.py": "unit",  # (mixed) the CLI test takes fleet_cmd
     "test_style.py": "system",  # runs ruff
