@@ -29,6 +29,8 @@ import numpy as np
 from fleet import report
 from fleet.build import build_offset
 from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
+from fleet.model import relative_core
+from fleet.ops import NumpyOps
 from fleet.record_memory import MemorySink, Tee
 from fleet.scenario import LAW_NAMES, Scenario, ScenarioError, SweepCfg, load, with_law
 
@@ -70,11 +72,8 @@ def pose_formation(rec: Any, sc: Scenario, follower: str) -> dict[str, Any]:
     t = pf["t"]
     if pl["t"].shape != t.shape or not np.array_equal(pl["t"], t):
         raise ValueError(f"poses of {follower!r} and {lead!r} are not recorded at the same instants")
-    dx, dy = pl["x"] - pf["x"], pl["y"] - pf["y"]
-    c, s = np.cos(pl["theta"]), np.sin(pl["theta"])
-    lx = -dx * c - dy * s  # eq. (1)
-    ly = dx * s - dy * c
-    eth = np.mod(pf["theta"] - pl["theta"] + np.pi, 2 * np.pi) - np.pi
+    th = pl["theta"]
+    lx, ly, eth = relative_core(NumpyOps, pl["x"], pl["y"], np.sin(th), np.cos(th), th, pf["x"], pf["y"], pf["theta"])
     prof = build_offset(sc.robot(follower).offset)  # type: ignore[arg-type]
     des = np.array([prof.at(float(ti))[4:6] for ti in t]).reshape(-1, 2)
     form = rec.formations.get(follower, {})
