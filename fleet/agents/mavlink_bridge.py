@@ -15,7 +15,8 @@ sent as a SET_POSITION_TARGET_LOCAL_NED (BODY_NED, 0x05C7) at once and re-sent a
 every ``1 / send_rate_hz`` (``VelocityStreamer.tick``, driven from this loop).
 
 Failsafes, as sim_robot's: commands older than ``fleet.cmd_timeout``, a lost link, the
-run's stop order or SIGINT/SIGTERM -> zero velocity, then HOLD.  After a stale stop it
+run's stop order or SIGINT/SIGTERM -> zero velocity, then HOLD (at exit, however it comes, the
+first of ``Runtime.session``'s exit steps).  After a stale stop it
 resumes (GUIDED again) when commands come back, but only if the rover is still armed in
 the HOLD it left it in; a mode change or disarm by someone else (a GCS) is reported and
 never fought: no targets, no mode change, until the bridge is restarted.
@@ -32,8 +33,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from fleet import geo, messages, transport
-from fleet.agents.common import AgentConfig, Runtime, cli
+from fleet import geo, messages
+from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli
 from fleet.build import initial_poses
 from fleet.clock import ns
 from fleet.mavlink_link import (
@@ -328,7 +329,9 @@ class _Bridge:
     """One bridge's I/O: the Zenoh publishers, the link and the streamer, wired to the pure rules above.
 
     The subscriber and the link's reader thread only queue (``inbox``, ``events``) and set ``rt.wake``;
-    everything else happens on the main thread, in ``start_up``, ``drive`` and ``shut_down``.
+    everything else happens on the main thread, in ``start_up``, ``drive`` and the exit steps it registers
+    with ``rt`` (``_stop_robot``, ``_final_status``, ``_close``, the stats), which ``rt.session`` runs on
+    the way out however that happens.
     """
 
     def __init__(self, cfg: AgentConfig, bs: BridgeSettings, rt: Runtime, session: Any) -> None:
@@ -339,15 +342,18 @@ class _Bridge:
         self.intake = CommandIntake(bs.v_max_m_s, bs.w_max_rad_s)
         self.stats: dict[str, Any] = {"published": 0, "targets_sent": 0, "timed_out": 0, "resumed": 0, "takeovers": 0}
         keys = rt.keys
-        self.session = session
-        self.run_subs = rt.subscribe_run(session)
-        self.sub = session.declare_subscriber(keys.cmd_vel(bs.name), self._on_cmd)
+        self.session = session  # rt.session's: already subscribed to the run's start and stop
+        rt.undeclare_at_exit(session.declare_subscriber(keys.cmd_vel(bs.name), self._on_cmd))
         self.pub = session.declare_publisher(keys.pose(bs.name), express=True)
         self.status = _Status(session.declare_publisher(keys.robot_status(bs.name)), bs.name, bs.url, bs.status_rate_hz)
+        # Read at exit: the current ones (a resume replaces the streamer; start_up sets the link).
         self.link: RoverLink | None = None
         self.streamer: VelocityStreamer | None = None
-        self.token: Any = None
         self.start: float | None = None
+        rt.on_exit(ExitStep.STOP_ROBOT, self._stop_robot)
+        rt.on_exit(ExitStep.FINAL_STATUS, self._final_status)
+        rt.on_exit(ExitStep.CLOSE, self._close)
+        rt.stats_at_exit(lambda: {**self.stats, "bad_cmd": self.intake.bad, "latency_ms": self.intake.latencies_ms})
 
     # callbacks on other threads: tiny, stamp and queue
 
@@ -401,7 +407,7 @@ class _Bridge:
         # a rover that sends none would otherwise sit "ready" while its followers see no pose.
         link.wait_pose(POSE_WAIT_S)
         status.set("ready", "GUIDED and armed; waiting for the run's start", link)
-        self.token = self.session.liveliness().declare_token(self.rt.keys.alive(bs.name, "mavlink_bridge"))
+        self.rt.declare_token(self.session)
         return link
 
     def drive(self, link: RoverLink, start: float) -> None:
@@ -506,30 +512,33 @@ class _Bridge:
         print(f"error: robot {self.bs.name!r}: {e}", file=sys.stderr)
         return 1
 
-    def shut_down(self) -> None:
-        """Zero then HOLD (unless someone else has the rover), a last pose, a last status; undeclare; stats."""
+    # exit steps (ExitStep order: stop, final status, undeclare, close, stats)
+
+    def _stop_robot(self) -> None:
+        """Zero velocity then HOLD, unless someone else has the rover (the streamer then sends nothing)."""
         link = self.link
         if self.streamer is not None:
             self.streamer.stop(hold=True)
         elif link is not None and link.engaged:
             link.stop_and_hold("bridge stopping")
-        if link is not None:
-            if self.start is not None:
-                p = link.pose()
-                if p is not None:
-                    now = self.clock.now()
-                    self.pub.put(messages.encode_pose_stamped(now - self.start, p.x, p.y, p.theta, p.v, p.w, ns(now)))
-            if self.status.state not in ("refused", "link_error"):
-                self.status.set("stopped", "bridge exiting", link)
-            link.close()
-        if self.token is not None:
-            self.token.undeclare()
-        self.sub.undeclare()
-        for r in self.run_subs:
-            r.undeclare()
-        self.rt.write_stats(
-            {**self.stats, "bad_cmd": self.intake.bad, "latency_ms": self.intake.latencies_ms, "why": self.rt.why}
-        )
+
+    def _final_status(self) -> None:
+        """A last pose (once the run started), then a last status, unless it already says why (refused,
+        link_error)."""
+        link = self.link
+        if link is None:
+            return
+        if self.start is not None:
+            p = link.pose()
+            if p is not None:
+                now = self.clock.now()
+                self.pub.put(messages.encode_pose_stamped(now - self.start, p.x, p.y, p.theta, p.v, p.w, ns(now)))
+        if self.status.state not in ("refused", "link_error"):
+            self.status.set("stopped", "bridge exiting", link)
+
+    def _close(self) -> None:
+        if self.link is not None:
+            self.link.close()
 
 
 def main(cfg: AgentConfig) -> int:
@@ -537,7 +546,9 @@ def main(cfg: AgentConfig) -> int:
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     bs = BridgeSettings.from_config(cfg)
     rt = Runtime(cfg)
-    with transport.open_session(cfg.conf, f"for mavlink_bridge {bs.name}") as s:
+    # Leaving the session, however that happens, runs the exit steps _Bridge registered: after the except
+    # clauses below, so a refused or link_error status is already set and kept.
+    with rt.session(f"for mavlink_bridge {bs.name}") as s:
         b = _Bridge(cfg, bs, rt, s)
         try:
             link = b.start_up()
@@ -552,8 +563,6 @@ def main(cfg: AgentConfig) -> int:
             return b.refused(e)
         except LinkError as e:
             return b.link_error(e)
-        finally:
-            b.shut_down()
 
 
 def _check_start(sc: Any, name: str, p: RoverPose) -> None:
