@@ -14,7 +14,7 @@ with (6) the special case l^d' = 0.  A new profile only has to provide
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
 
@@ -72,9 +72,16 @@ class ConstantRateOffset:
     phi0: float
     l_rate: float = 0.0
     phi_rate: float = 0.0
+    _fixed: DesiredOffset | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # A constant offset (both rates 0, as most formations) is computed once: every step asks for it.
+        if self.l_rate == 0.0 and self.phi_rate == 0.0:
+            object.__setattr__(self, "_fixed", desired(self.l0, 0.0, self.phi0, 0.0))
 
     def polar(self, t: float) -> tuple[float, float, float, float]:
         return (self.l0 + self.l_rate * t, self.l_rate, self.phi0 + self.phi_rate * t, self.phi_rate)
 
     def at(self, t: float) -> DesiredOffset:
-        return desired(*self.polar(t))
+        f = self._fixed
+        return f if f is not None else desired(*self.polar(t))
