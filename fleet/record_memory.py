@@ -9,7 +9,7 @@ simulation).  The values are the ones the file holds: the same non-finite clippi
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -25,25 +25,36 @@ def _json_clip(a: np.ndarray) -> np.ndarray:
 
 
 class MemorySink:
-    """Keeps every pose and formation record; ``recording()`` returns them as a ``Recording``."""
+    """Keeps every pose and formation record; ``recording()`` returns them as a ``Recording``.
+
+    Numbers go into flat lists (one ``extend`` per record): numpy turns a flat list of floats into
+    an array many times faster than a list of tuples, and the simulator calls this every step.
+    """
+
+    _N = len(messages.FORMATION_NUMERIC)
 
     def __init__(self, path: str = "<memory>", metadata: dict[str, str] | None = None) -> None:
         self.path = path
         self.metadata = dict(metadata or {})
-        self._poses: dict[str, list[tuple[float, float, float, float, float, float]]] = {}
-        self._forms: dict[str, list[messages.FormationRecord]] = {}
+        self._poses: dict[str, list[float]] = {}
+        self._nums: dict[str, list[float]] = {}
+        self._texts: dict[str, tuple[str, str, list[str], list[str]]] = {}  # leader, law, states, notes
 
     def pose(self, robot: str, t: float, x: float, y: float, theta: float, v: float, w: float) -> None:
         rows = self._poses.get(robot)
         if rows is None:
             rows = self._poses[robot] = []
-        rows.append((t, x, y, theta, v, w))
+        rows.extend((t, x, y, theta, v, w))
 
     def formation(self, robot: str, rec: messages.FormationRecord) -> None:
-        rows = self._forms.get(robot)
-        if rows is None:
-            rows = self._forms[robot] = []
-        rows.append(rec)
+        nums = self._nums.get(robot)
+        if nums is None:
+            nums = self._nums[robot] = []
+            self._texts[robot] = (rec.leader, rec.law, [], [])
+        nums.extend(cast(tuple[float, ...], rec[: self._N]))  # the numeric fields come first
+        txt = self._texts[robot]
+        txt[2].append(rec.state)
+        txt[3].append(rec.note)
 
     def recording(self) -> Recording:
         rec = Recording(self.path, metadata=dict(self.metadata))
@@ -52,14 +63,11 @@ class MemorySink:
             d = {k: arr[:, i].copy() for i, k in enumerate(messages.POSE_FIELDS)}
             d["log_time"] = np.round(arr[:, 0] * 1e9).astype(np.int64)
             rec.poses[robot] = d
-        n_num = len(messages.FORMATION_NUMERIC)
-        for robot, frows in self._forms.items():
-            num = _json_clip(np.array([r[:n_num] for r in frows], dtype=float).reshape(-1, n_num))
-            out: dict[str, Any] = {k: num[:, i].copy() for i, k in enumerate(messages.FORMATION_NUMERIC)}
-            out["leader"] = frows[0].leader
-            out["law"] = frows[0].law
-            out["state"] = [r.state for r in frows]
-            out["note"] = [r.note for r in frows]
+        for robot, nums in self._nums.items():
+            arr = _json_clip(np.array(nums, dtype=float).reshape(-1, self._N))
+            out: dict[str, Any] = {k: arr[:, i].copy() for i, k in enumerate(messages.FORMATION_NUMERIC)}
+            leader, law, states, notes = self._texts[robot]
+            out["leader"], out["law"], out["state"], out["note"] = leader, law, list(states), list(notes)
             rec.formations[robot] = out
         return rec
 

@@ -311,7 +311,8 @@ def plot(rec: Recording, out: str | Path) -> list[Path]:
             pz = rec.poses[robot]
             x, y = pz["x"], pz["y"]
             sm = _decimate(x.size, 40)
-            (line,) = a.plot(x, y, style, lw=1, label=f"{robot} ({mk})")
+            sl = _decimate(x.size)  # a 1 ms run has 60,000 points; 4,000 draw the same line, much faster
+            (line,) = a.plot(x[sl], y[sl], style, lw=1, label=f"{robot} ({mk})")
             a.plot(x[sm], y[sm], mk, color=line.get_color(), ms=5, mfc="none" if mk == "o" else None)
             a.annotate("ini", (x[0], y[0]), textcoords="offset points", xytext=(4, 4), fontsize=8)
             a.annotate("end", (x[-1], y[-1]), textcoords="offset points", xytext=(4, 4), fontsize=8)
@@ -339,7 +340,8 @@ def _plot_all(rec: Recording, out: Path, title: str, plt) -> Path:
     names = list(rec.poses)
     for name in names:
         pz = rec.poses[name]
-        a.plot(pz["x"], pz["y"], lw=1, label=name)
+        sl = _decimate(pz["x"].size)
+        a.plot(pz["x"][sl], pz["y"][sl], lw=1, label=name)
         a.plot([pz["x"][0]], [pz["y"][0]], "s", color=a.lines[-1].get_color(), ms=5)
     t_end = min(float(p["t"][-1]) for p in rec.poses.values())
     for tk in np.linspace(0.0, t_end, 6):
