@@ -203,38 +203,43 @@ class Latest:
 
 
 class PoseBook:
-    """Every robot's newest pose from one subscription to ``<ns>/*/pose`` (the safety filter's neighbours).
+    """Every other robot's newest pose (the safety filter's neighbours), without a Python callback per message.
 
-    ``route`` maps robot names to their own ``Latest`` (a follower's leader and its own robot keep
-    theirs, with their wake-ups); every other robot of ``robots`` is decoded and kept here.  A key of
-    a robot the scenario does not have, or a payload that does not decode, is counted in ``bad``.
+    One subscriber per robot of the scenario (but the ones the agent already follows), each with a
+    ``RingChannel(1)``: zenoh keeps the newest sample in Rust, and ``refresh`` (called by the agent's
+    own loop, after its command is out) takes and decodes what is new.  At 20 robots and 50 Hz a
+    callback per message would hand 1,000 samples a second per controller to Python threads; this
+    decodes at most one per robot per tick.  A payload that does not decode is counted in ``bad``.
     """
 
-    def __init__(self, keys: Keys, robots: Iterable[str], route: dict[str, Latest] | None = None) -> None:
+    def __init__(self, keys: Keys, robots: Iterable[str]) -> None:
         self.keys = keys
-        self.robots = frozenset(robots)
-        self.route = dict(route or {})
+        self.robots = tuple(robots)
+        self.subs: list[Any] = []
         self.latest: dict[str, Any] = {}
         self.bad = 0
 
-    def __call__(self, sample: zenoh.Sample) -> None:
-        robot, _ = self.keys.split(str(sample.key_expr))
-        own = self.route.get(robot)
-        if own is not None:
-            own(sample)
-            return
-        if robot not in self.robots:
-            self.bad += 1
-            return
+    def declare(self, session: zenoh.Session) -> list[Any]:
+        """Declare the subscribers (returns them, for undeclaring)."""
+        self.subs = [
+            (r, session.declare_subscriber(self.keys.pose(r), zenoh.handlers.RingChannel(1))) for r in self.robots
+        ]
+        return [s for _, s in self.subs]
+
+    def refresh(self) -> None:
         from fleet.messages import decode_pose
 
-        try:
-            self.latest[robot] = decode_pose(sample.payload.to_bytes())
-        except ValueError:  # a malformed message is counted, never fatal
-            self.bad += 1
+        for robot, sub in self.subs:
+            sample = sub.try_recv()
+            if sample is None:
+                continue
+            try:
+                self.latest[robot] = decode_pose(sample.payload.to_bytes())
+            except ValueError:  # a malformed message is counted, never fatal
+                self.bad += 1
 
     def others(self) -> list[Any]:
-        """The newest pose of every robot heard from, but the routed ones (a snapshot: callbacks go on)."""
+        """The newest pose of every robot heard from (as of the last ``refresh``)."""
         return list(self.latest.values())
 
 

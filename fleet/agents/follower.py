@@ -71,16 +71,14 @@ def main(cfg: AgentConfig) -> int:
     sched = FollowerSchedule(0.0, period)
     hop_in_ms: list[float] = []  # leader pose stamp -> its arrival here [ms]
     react_ms: list[float] = []  # its arrival -> the cmd_vel put [ms]
-    # With the safety filter on, one subscription to every robot's pose: the leader's and its own go to
-    # their Latest as before, the others to the book (docs/safety.md: what it costs at 20 robots).
-    book = transport.PoseBook(keys, (r.name for r in sc.robots), {leader: lead, name: own})
+    # With the safety filter on, every other robot's pose too, read by the loop (docs/safety.md: the cost).
     safe = sc.safety_of(name).enabled
+    book = transport.PoseBook(keys, [r.name for r in sc.robots if r.name not in (leader, name)] if safe else [])
     with rt.session(f"for follower {name}") as s:
-        if safe:
-            rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, book))
-        else:
-            rt.undeclare_at_exit(s.declare_subscriber(keys.pose(leader), lead))
-            rt.undeclare_at_exit(s.declare_subscriber(keys.pose(name), own))
+        rt.undeclare_at_exit(s.declare_subscriber(keys.pose(leader), lead))
+        rt.undeclare_at_exit(s.declare_subscriber(keys.pose(name), own))
+        for sub in book.declare(s):
+            rt.undeclare_at_exit(sub)
         rt.undeclare_at_exit(s.declare_subscriber(keys.status(leader), lstatus))
         rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.alive_of(leader), alive, history=True))
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
@@ -135,6 +133,7 @@ def main(cfg: AgentConfig) -> int:
             sched.on_tick(now, deadline, fresh, lead.received, tick.state == OK)
             if every.due(now, tick.state):
                 st_pub.put(messages.encode_status(status(name, leader, start, now, tick, sched)))
+            book.refresh()  # the neighbours for the next tick (moved to its instant by their stamps)
         return 0
 
 

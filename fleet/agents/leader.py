@@ -28,12 +28,14 @@ def main(cfg: AgentConfig) -> int:
     period = 1.0 / fc.control_rate_hz
     grid = FixedRate(0.0, period)  # replaced at the run's start; the stats read whichever is current
     own = transport.Latest(messages.decode_pose, clock.now)
-    # With the safety filter on: every robot's pose (its own routed to ``own``), so it stops for what is in its way.
-    book = transport.PoseBook(keys, (r.name for r in sc.robots), {name: own})
+    # With the safety filter on: its own pose and every other robot's, so it stops for what is in its way.
     safe = sc.safety_of(name).enabled
+    book = transport.PoseBook(keys, [r.name for r in sc.robots if r.name != name] if safe else [])
     with rt.session(f"for leader {name}") as s:
         if safe:
-            rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, book))
+            rt.undeclare_at_exit(s.declare_subscriber(keys.pose(name), own))
+            for sub in book.declare(s):
+                rt.undeclare_at_exit(sub)
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
         st_pub = s.declare_publisher(keys.status(name))
         rt.on_exit(ExitStep.STOP_ROBOT, lambda: zero_commands(cmd_pub, clock))
@@ -61,6 +63,7 @@ def main(cfg: AgentConfig) -> int:
             if rt.run_stopped:
                 v, w = 0.0, 0.0
             elif safe:
+                book.refresh()  # a root's loop has no hot path waiting on a pose: read them now
                 v, w = core.step(now, own.value, book.others())
             else:
                 v, w = core.step(now)
