@@ -96,6 +96,10 @@ class McapWriter:
         """Write one already-encoded message (``kind``: pose or formation)."""
         self.channel(robot, kind)(data, log_time_ns)
 
+    def write_metadata(self, name: str, data: dict[str, str]) -> None:
+        """One more MCAP metadata record (the recorder's end-of-run figures, ``RECORDER_STATS``)."""
+        self._w.write_metadata(name, data)
+
     def flush(self) -> None:
         """Close the open chunk and push everything to the OS: a crash after this loses nothing written before."""
         if not self._closed:
@@ -202,6 +206,9 @@ class Recording:
     metadata: dict[str, str] = field(default_factory=dict)
     truncated: bool = False
     problem: str = ""
+    skipped: int = 0  # contract messages dropped on reading (not JSON, not an object, a field missing or mistyped)
+    recorder: dict[str, Any] = field(default_factory=dict)  # the recorder's end-of-run figures (``RECORDER_STATS``)
+    seqs: dict[tuple[str, str], list[int | None]] = field(default_factory=dict)  # (robot, kind): "seq", arrival order
 
     @property
     def followers(self) -> list[str]:
@@ -345,6 +352,8 @@ def _scan(buf: bytes, rec: Recording, want: Callable[[str], bool] | None) -> lis
                 name, p = _string(mv, body)
                 if name == "fleet":
                     rec.metadata = _string_map(mv, p)
+                elif name == RECORDER_STATS:
+                    rec.recorder = _recorder_stats(_string_map(mv, p))
             elif op == _OP_FOOTER:
                 complete = buf[end : end + 8] == _MAGIC
                 if not complete:
@@ -355,6 +364,59 @@ def _scan(buf: bytes, rec: Recording, want: Callable[[str], bool] | None) -> lis
         rec.problem = f"{type(e).__name__}: {e}"
     rec.truncated = not complete
     return [(topic, datas, logs) for topic, (datas, logs) in by_topic.items() if datas]
+
+
+RECORDER_STATS = "fleet_recorder"
+"""Name of the MCAP metadata record the recorder writes at the end: its counts (JSON values)."""
+
+
+def _recorder_stats(m: dict[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in m.items():
+        try:
+            out[k] = orjson.loads(v)
+        except orjson.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def _is_num(v: object) -> bool:
+    return (type(v) is float and math.isfinite(v)) or type(v) is int
+
+
+def _pose_ok(d: dict[str, Any]) -> bool:
+    return all(_is_num(d.get(k)) for k in messages.POSE_FIELDS)
+
+
+def _formation_ok(d: dict[str, Any]) -> bool:
+    if not isinstance(d.get("leader"), str):
+        return False
+    if any(not isinstance(d.get(k, ""), str) for k in ("law", "state", "note")):
+        return False
+    return all(k not in d or _is_num(d[k]) for k in messages.FORMATION_NUMERIC)
+
+
+def _texts_ok(rows: list[dict[str, Any]]) -> bool:
+    """Every formation row's text fields are strings (the fast check; numbers are checked by ``_columns``)."""
+    return all(
+        type(d.get("leader")) is str
+        and type(d.get("state", "")) is str
+        and type(d.get("note", "")) is str
+        and type(d.get("law", "")) is str
+        for d in rows
+    )
+
+
+def _valid(rows: list[dict[str, Any]], kept: list[int] | None, ok: Callable[[dict[str, Any]], bool]):
+    """``rows`` (and the indices kept) without the ones ``ok`` rejects."""
+    idx = list(range(len(rows))) if kept is None else kept
+    pairs = [(d, i) for d, i in zip(rows, idx, strict=True) if ok(d)]
+    return [d for d, _ in pairs], [i for _, i in pairs]
+
+
+def _seq(d: dict[str, Any]) -> int | None:
+    s = d.get("seq")
+    return s if type(s) is int and s >= 0 else None
 
 
 def _contract_topic(topic: str) -> tuple[str, str] | None:
@@ -430,9 +492,17 @@ def read(path: str | Path) -> Recording:
         datas = [d for ds, _ in parts for d in ds] if len(parts) > 1 else parts[0][0]
         logs = [x for _, ls in parts for x in ls] if len(parts) > 1 else parts[0][1]
         rows, kept = _decode(datas)
-        if not rows:
+        try:
+            cols = _columns(rows, messages.POSE_FIELDS, None) if rows else None
+        except (KeyError, TypeError, ValueError):  # a record of the wrong shape: keep the well-formed ones
+            cols = None
+        if cols is None or not np.isfinite(cols).all():
+            rows, kept = _valid(rows, kept, _pose_ok)
+            cols = _columns(rows, messages.POSE_FIELDS, None) if rows else None
+        rec.skipped += len(datas) - len(rows)
+        if cols is None:
             continue
-        cols = _columns(rows, messages.POSE_FIELDS, None)
+        rec.seqs[(robot, "pose")] = [_seq(d) for d in rows]
         log_time = np.array(logs if kept is None else [logs[i] for i in kept], dtype=np.int64)
         if not _is_sorted(cols[0]):
             order = np.argsort(cols[0], kind="stable")
@@ -440,10 +510,19 @@ def read(path: str | Path) -> Recording:
         rec.poses[robot] = {k: cols[i] for i, k in enumerate(messages.POSE_FIELDS)}
         rec.poses[robot]["log_time"] = log_time
     for robot, fparts in form_in.items():
-        rows, _ = _decode([d for ds in fparts for d in ds] if len(fparts) > 1 else fparts[0])
-        if not rows:
+        fdatas = [d for ds in fparts for d in ds] if len(fparts) > 1 else fparts[0]
+        rows, kept = _decode(fdatas)
+        try:
+            cols = _columns(rows, messages.FORMATION_NUMERIC, math.nan) if rows else None
+        except (KeyError, TypeError, ValueError):
+            cols = None
+        if cols is None or not _texts_ok(rows):
+            rows, kept = _valid(rows, kept, _formation_ok)
+            cols = _columns(rows, messages.FORMATION_NUMERIC, math.nan) if rows else None
+        rec.skipped += len(fdatas) - len(rows)
+        if cols is None:
             continue
-        cols = _columns(rows, messages.FORMATION_NUMERIC, math.nan)
+        rec.seqs[(robot, "formation")] = [_seq(d) for d in rows]
         t = cols[messages.FORMATION_NUMERIC.index("t")]
         if not _is_sorted(t):
             order = np.argsort(t, kind="stable")

@@ -1,32 +1,171 @@
 """recorder: writes the fleet's pose and formation messages to ``DIR/run.mcap``.
 
-Topic = ``/`` + Zenoh key, JSON payloads as received, log_time = wall-clock receive
-time [ns since the Unix epoch] (kept non-decreasing per channel); the publisher's own
-stamp stays in the payload (``stamp_ns``).  The callback only queues; the main loop
-writes, adds the Foxglove scene (``/fleet/scene``, ``/fleet/tf``, fleet.foxglove) every
-``SCENE_S`` and flushes the MCAP every ``FLUSH_S`` so a SIGKILLed recorder still leaves a
-readable file (``record.read`` accepts one cut short).  On SIGINT/SIGTERM
-(``Runtime.session``) it undeclares its token and subscribers, then drains the queue and
-finishes the file.
+Topic = ``/`` + Zenoh key, log_time = wall-clock receive time [ns since the Unix epoch]
+(kept non-decreasing per channel); the publisher's own stamp stays in the payload
+(``stamp_ns``).  It records what the contract says and nothing else: a message is written
+(its bytes unchanged) only on a contract channel of a robot of the scenario (a pose of any
+robot, a formation record of a follower, naming its leader) and only when it decodes
+(``messages.decode_pose`` / ``decode_formation``) with numbers a robot can mean
+(``plausible``) and a stamp not in the future beyond ``FUTURE_S``.  Everything else is
+counted (``rejected``, by reason) and dropped; no value can end the recorder.
+
+Nothing lost without a word: every contract message carries ``seq`` (per publisher, from
+0, +1 a message); the recorder counts the missing numbers per channel (``lost``) and, per
+robot, the longest stretch of the run without a pose (``longest_hole_s``, by the poses'
+own stamps, from the run's start to the end of the recording or the robot agent's end).
+At the end it writes them to the MCAP (metadata record ``fleet_recorder``,
+``record.RECORDER_STATS``) and to its stats JSON.
+
+When a robot's agent ends (its liveliness token goes) and its last pose shows it moving,
+the recorder writes a final at-rest pose (v = w = 0, the last pose's instant and place),
+so a killed robot is not recorded as driving.
+
+The callback only queues; the main loop writes, adds the Foxglove scene (``/fleet/scene``,
+``/fleet/tf``, fleet.foxglove) every ``SCENE_S`` and flushes the MCAP every ``FLUSH_S`` so
+a SIGKILLed recorder still leaves a file that ``record.read`` reads (``fleet repair`` makes
+it readable by every MCAP reader).  On SIGINT/SIGTERM (``Runtime.session``) it undeclares
+its token and subscribers, then drains the queue and finishes the file.
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import math
 import sys
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import orjson
+import zenoh
 
-from fleet import record
-from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli
+from fleet import messages, record, transport
+from fleet.agents.common import ROBOT_KIND, AgentConfig, ExitStep, Runtime, cli
 from fleet.foxglove import SceneState
 
 FLUSH_S = 0.25
 SCENE_S = 0.1  # Foxglove scene (fleet.foxglove) at 10 Hz beside the contract's channels
 CHUNK_BYTES = 64 * 1024
+FUTURE_S = 1.0  # a pose stamped further ahead of our clock than this is rejected
+MAX_POS_M = 1e6  # |x|, |y| a robot can be at
+MAX_SPEED = 1e3  # |v| [m/s], |w| [rad/s] a robot can report
+MAX_T_S = 1e9  # |t| [s]
+MAX_REASONS = 20  # distinct rejection reasons kept (the rest counted under "other")
+
+
+def plausible(p: messages.PoseMsg) -> str:
+    """Why a decoded pose is not one a robot can mean ("" when it is)."""
+    if abs(p.x) > MAX_POS_M or abs(p.y) > MAX_POS_M:
+        return "position out of range"
+    if abs(p.v) > MAX_SPEED or abs(p.w) > MAX_SPEED:
+        return "speed out of range"
+    if abs(p.theta) > 2 * math.pi + 1e-6:
+        return "heading out of range"
+    if abs(p.t) > MAX_T_S:
+        return "t out of range"
+    return ""
+
+
+def _seq(data: bytes) -> int | None:
+    """The message's ``seq`` (None when absent or not a non-negative integer: no gap counting)."""
+    try:
+        d = orjson.loads(data)
+    except orjson.JSONDecodeError:
+        return None
+    s = d.get("seq") if isinstance(d, dict) else None
+    return s if type(s) is int and 0 <= s < 2**63 else None
+
+
+@dataclass
+class Channel:
+    """What arrived on one key: ``received`` (recorded), ``lost`` (missing seq numbers), ``restarts``
+    (a seq that went back: a restarted publisher or a reordering), ``no_seq`` (messages without one)."""
+
+    received: int = 0
+    lost: int = 0
+    restarts: int = 0
+    no_seq: int = 0
+    last_seq: int | None = None
+
+    def seq(self, s: int | None) -> None:
+        if s is None:
+            self.no_seq += 1
+            return
+        if self.last_seq is not None:
+            if s > self.last_seq:
+                self.lost += s - self.last_seq - 1
+            else:
+                self.restarts += 1
+        self.last_seq = s
+
+    def figures(self) -> dict[str, int]:
+        return {"received": self.received, "lost": self.lost, "restarts": self.restarts, "no_seq": self.no_seq}
+
+
+@dataclass
+class Robot:
+    """One robot's pose stream by its stamps [s since the epoch]: the longest hole and where it began."""
+
+    last_stamp: float | None = None
+    last: messages.PoseMsg | None = None
+    hole_s: float = 0.0
+    hole_from: float | None = None
+    ended_at: float | None = None  # the robot agent's token went
+    at_rest_written: int = 0
+
+    def pose(self, p: messages.PoseMsg, start: float) -> None:
+        prev = start if self.last_stamp is None else max(start, self.last_stamp)
+        if p.stamp - prev > self.hole_s:
+            self.hole_s, self.hole_from = p.stamp - prev, prev
+        if self.last_stamp is None or p.stamp >= self.last_stamp:
+            self.last_stamp, self.last = p.stamp, p
+
+    def close(self, end: float, start: float) -> None:
+        """The stretch from the last pose to the end (the robot agent's end, when it ended first)."""
+        until = end if self.ended_at is None else min(end, self.ended_at)
+        prev = start if self.last_stamp is None else max(start, self.last_stamp)
+        if until - prev > self.hole_s:
+            self.hole_s, self.hole_from = until - prev, prev
+
+    def figures(self, start: float) -> dict[str, Any]:
+        return {
+            "longest_hole_s": round(self.hole_s, 4),
+            "hole_from_t": None if self.hole_from is None else round(self.hole_from - start, 4),
+            "agent_ended_t": None if self.ended_at is None else round(self.ended_at - start, 4),
+            "at_rest_written": self.at_rest_written,
+        }
+
+
+class Books:
+    """The recorder's counts: per channel, per robot, and what it rejected (by reason)."""
+
+    def __init__(self) -> None:
+        self.channels: dict[str, Channel] = {}
+        self.robots: dict[str, Robot] = {}
+        self.rejected: dict[str, int] = {}
+
+    def reject(self, why: str) -> None:
+        if why not in self.rejected and len(self.rejected) >= MAX_REASONS:
+            why = "other"
+        self.rejected[why] = self.rejected.get(why, 0) + 1
+
+    def metadata(self, start: float, end: float, stale_after: float) -> dict[str, str]:
+        for r in self.robots.values():
+            r.close(end, start)
+        chans = {"/" + k: c.figures() for k, c in sorted(self.channels.items())}
+        robots = {n: r.figures(start) for n, r in sorted(self.robots.items())}
+        return {
+            "lost_total": orjson.dumps(sum(c.lost for c in self.channels.values())).decode(),
+            "rejected_total": orjson.dumps(sum(self.rejected.values())).decode(),
+            "rejected": orjson.dumps(self.rejected).decode(),
+            "channels": orjson.dumps(chans).decode(),
+            "robots": orjson.dumps(robots).decode(),
+            "stale_after_s": orjson.dumps(stale_after).decode(),
+            "duration_s": orjson.dumps(round(end - start, 4)).decode(),
+        }
 
 
 def main(cfg: AgentConfig) -> int:
@@ -37,19 +176,55 @@ def main(cfg: AgentConfig) -> int:
     cfg.out.mkdir(parents=True, exist_ok=True)
     path = cfg.out / "run.mcap"
     inbox: collections.deque[tuple[str, bytes, int]] = collections.deque()
+    leaders = {r.name: r.leader for r in sc.robots}
+    robot_kind = {r.name: ROBOT_KIND[sc.backend_of(r.name)] for r in sc.robots}
+    ended: collections.deque[tuple[str, float]] = collections.deque()  # (robot, when) its robot agent's token went
+    lock = threading.Lock()
 
     def on_msg(sample) -> None:  # tiny: stamp and queue
         inbox.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
 
+    alive = transport.AliveWatch(keys)
+
+    def on_alive(sample) -> None:
+        with contextlib.suppress(Exception):
+            alive(sample)
+            robot, _ = keys.split(str(sample.key_expr))
+            kind = str(sample.key_expr).rsplit("/", 1)[-1]
+            if robot_kind.get(robot) == kind:
+                with lock:
+                    ended.append((robot, time.time() if sample.kind == zenoh.SampleKind.DELETE else -1.0))
+            rt.wake.set()
+
+    books = Books()
     written = 0
+    state: dict[str, Any] = {"start": None, "meta_written": False}
     with rt.session("for the recorder") as s:
+        # The subscriptions take every sample the publishers' congestion control lets through (docs/zenoh.md).
         rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, on_msg))
         rt.undeclare_at_exit(s.declare_subscriber(keys.all_formation, on_msg))
-        rt.stats_at_exit(lambda: {"written": written, "path": str(path)})
+        rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.all_alive, on_alive, history=True))
+        w: record.McapWriter | None = None
+
+        def figures() -> dict[str, Any]:
+            d: dict[str, Any] = {"written": written, "path": str(path)}
+            start = state["start"]
+            if start is not None:
+                d["channels"] = {"/" + k: c.figures() for k, c in sorted(books.channels.items())}
+                d["robots"] = {n: r.figures(start) for n, r in sorted(books.robots.items())}
+                d["lost_total"] = sum(c.lost for c in books.channels.values())
+            d["rejected"] = dict(books.rejected)
+            d["rejected_total"] = sum(books.rejected.values())
+            return d
+
+        rt.stats_at_exit(figures)
         rt.declare_token(s)
         start = rt.wait_start()
         if start is None:
             return 0
+        state["start"] = start
+        for r in sc.robots:
+            books.robots[r.name] = Robot()
         meta = {
             "source": "fleet up",
             "scenario": sc.name,
@@ -65,19 +240,99 @@ def main(cfg: AgentConfig) -> int:
         w = record.McapWriter(path, namespace=sc.fleet.namespace, metadata=meta, chunk_size=CHUNK_BYTES)
         scene = SceneState()
 
-        def write(key: str, data: bytes, log_ns: int) -> tuple[str, str]:
-            """Write one message (log_time kept non-decreasing per channel); its robot and kind."""
-            nonlocal written
+        def accept(key: str, data: bytes, log_ns: int) -> tuple[str, str, Any] | None:
+            """(robot, kind, decoded) of a message the contract allows, else None (counted)."""
             robot, kind = keys.split(key)
+            if robot not in leaders or key not in (keys.pose(robot), keys.formation(robot)):
+                books.reject(f"{kind or 'key'}: not a contract channel of this scenario")
+                return None
+            try:
+                if kind == "pose":
+                    p = messages.decode_pose(data)
+                    why = plausible(p)
+                    if not why and p.stamp > log_ns * 1e-9 + FUTURE_S:
+                        why = "stamped in the future"
+                    if why:
+                        books.reject(f"pose: {why}")
+                        return None
+                    return robot, kind, p
+                f = messages.decode_formation(data)
+                if leaders[robot] is None:
+                    books.reject("formation: from a robot that follows no one")
+                    return None
+                if f.leader != leaders[robot]:
+                    books.reject("formation: names another leader")
+                    return None
+                return robot, kind, f
+            except (messages.MessageError, OverflowError, TypeError, ValueError) as e:
+                books.reject(f"{kind}: {str(e).split(':')[0][:40]}")
+                return None
+
+        def write(key: str, data: bytes, log_ns: int) -> None:
+            """Check, count and write one message (log_time kept non-decreasing per channel)."""
+            nonlocal written
+            got = accept(key, data, log_ns)
+            if got is None:
+                return
+            robot, kind, msg = got
+            ch = books.channels.get(key)
+            if ch is None:
+                ch = books.channels[key] = Channel()
+            ch.received += 1
+            ch.seq(_seq(data))
             log_ns = max(log_ns, last_log.get(key, 0))
             last_log[key] = log_ns
+            assert w is not None
             w.write(robot, kind, data, log_ns)
             written += 1
-            return robot, kind
+            with contextlib.suppress(Exception):  # the live scene is a view: no value of it may end the recorder
+                if kind == "pose":
+                    books.robots[robot].pose(msg, start)
+                    scene.pose(robot, orjson.loads(data))
+                else:
+                    scene.formation(robot, orjson.loads(data))
 
-        def finish() -> None:  # after the subscribers are gone: what arrived before, then the file's end
+        def at_rest() -> None:
+            """A final at-rest pose for each robot whose robot agent ended while its last pose showed it moving."""
+            nonlocal written
+            with lock:
+                evts = list(ended)
+                ended.clear()
+            for robot, when in evts:
+                r = books.robots.get(robot)
+                if r is None:
+                    continue
+                if when < 0:  # the agent is back
+                    r.ended_at = None
+                    continue
+                r.ended_at = when
+                p = r.last
+                if p is None or (p.v == 0.0 and p.w == 0.0):
+                    continue
+                data = messages.encode_pose_stamped(p.t, p.x, p.y, p.theta, 0.0, 0.0, round(p.stamp * 1e9))
+                key = keys.pose(robot)
+                log_ns = max(time.time_ns(), last_log.get(key, 0))
+                last_log[key] = log_ns
+                assert w is not None
+                w.write(robot, "pose", data, log_ns)
+                r.last = p._replace(v=0.0, w=0.0)
+                r.at_rest_written += 1
+                written += 1
+
+        def drain() -> None:
             while inbox:
-                write(*inbox.popleft())
+                key, data, log_ns = inbox.popleft()
+                try:
+                    write(key, data, log_ns)
+                except Exception as e:  # never die on a value: count it and go on
+                    books.reject(f"unwritable: {type(e).__name__}")
+            at_rest()
+
+        def finish() -> None:  # after the subscribers are gone: what arrived before, the figures, then the file's end
+            drain()
+            assert w is not None
+            with contextlib.suppress(Exception):
+                w.write_metadata(record.RECORDER_STATS, books.metadata(start, time.time(), sc.fleet.stale_after))
             w.close()
 
         rt.on_exit(ExitStep.CLOSE, finish)
@@ -86,18 +341,13 @@ def main(cfg: AgentConfig) -> int:
         while rt.check():
             rt.wake.wait(0.02)
             rt.wake.clear()
-            while inbox:
-                key, data, log_ns = inbox.popleft()
-                robot, kind = write(key, data, log_ns)
-                with contextlib.suppress(ValueError, KeyError, TypeError):
-                    d = orjson.loads(data)
-                    if kind == "pose":
-                        scene.pose(robot, d)
-                    else:
-                        scene.formation(robot, d)
+            drain()
             if clock.now() >= next_scene:
                 t_ns = max(time.time_ns(), last_log.get("_scene", 0))
-                built = scene.build(t_ns)
+                try:
+                    built = scene.build(t_ns)
+                except Exception:  # a view: a value it cannot draw is skipped
+                    built, scene = None, SceneState()
                 if built is not None:
                     w.foxglove(t_ns, *built)
                     last_log["_scene"] = t_ns
