@@ -12,6 +12,11 @@ Foxglove's 3D panel shows the formation with no set-up:
 
 Frames: ``world`` is the fleet's ENU frame (x east, y north, z up) [m]; a robot's
 frame has x forward.  No I/O and no clock here: the caller passes times and poses.
+
+Never dies on a value: the poses and slots it is fed come from messages (the recorder, the live
+view), so a position that is not a finite number within ``messages.POS_MAX`` (1e6 m), a heading
+that is not finite within ``messages.ANGLE_MAX``, a string, a missing field, is skipped (counted
+in ``skipped``), and the rest of the scene is drawn.
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ from collections import deque
 from collections.abc import Mapping
 
 from foxglove import messages as fm
+
+from fleet.messages import ANGLE_MAX, POS_MAX
 
 WORLD = "world"
 SCENE_TOPIC = "scene"
@@ -54,6 +61,23 @@ def _yaw_quat(theta: float) -> fm.Quaternion:
     return fm.Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2))
 
 
+def _coord(v: object, bound: float = POS_MAX) -> float | None:
+    """``v`` as a float if it is a finite number within +-``bound`` (what can be drawn), else None."""
+    if type(v) is not float and type(v) is not int:
+        return None
+    try:
+        f = float(v)
+    except OverflowError:
+        return None
+    return f if math.isfinite(f) and -bound <= f <= bound else None
+
+
+def _pose3(x: object, y: object, th: object) -> tuple[float, float, float] | None:
+    """(x, y, theta) when all three can be drawn, else None."""
+    fx, fy, fth = _coord(x), _coord(y), _coord(th, ANGLE_MAX)
+    return None if fx is None or fy is None or fth is None else (fx, fy, fth)
+
+
 def _color(i: int, a: float = 1.0) -> fm.Color:
     r, g, b = _PALETTE[i % len(_PALETTE)]
     return fm.Color(r=r, g=g, b=b, a=a)
@@ -75,6 +99,7 @@ class SceneBuilder:
         # A trail point only every few centimetres: the trail costs the same however fast we sample.
         self.spacing2 = trail_spacing_m**2
         self.size = robot_size_m
+        self.skipped = 0  # poses and slots that could not be drawn (not finite numbers in range)
         for name in robots:
             self._idx(name)
 
@@ -99,7 +124,14 @@ class SceneBuilder:
         entities = []
         transforms = []
         length, width = self.size
-        for name, (x, y, th) in poses.items():
+        good: dict[str, tuple[float, float, float]] = {}
+        for name, p in poses.items():
+            q = _pose3(*p) if isinstance(p, tuple) and len(p) == 3 else None
+            if q is None or not isinstance(name, str):
+                self.skipped += 1
+                continue
+            good[name] = q
+        for name, (x, y, th) in good.items():
             i = self._idx(name)
             trail = self.trails[name]
             if not trail or (x - trail[-1][0]) ** 2 + (y - trail[-1][1]) ** 2 >= self.spacing2:
@@ -151,9 +183,14 @@ class SceneBuilder:
                     rotation=_yaw_quat(th),
                 )
             )
-        for follower, (_leader, sx, sy) in (slots or {}).items():
+        for follower, slot in (slots or {}).items():
+            q = _pose3(slot[1], slot[2], 0.0) if isinstance(slot, tuple) and len(slot) == 3 else None
+            if q is None or not isinstance(follower, str):
+                self.skipped += 1
+                continue
+            sx, sy, _ = q
             i = self._idx(follower)
-            fx, fy, _ = poses.get(follower, (sx, sy, 0.0))
+            fx, fy, _ = good.get(follower, (sx, sy, 0.0))
             entities.append(
                 fm.SceneEntity(
                     timestamp=stamp,
@@ -194,11 +231,28 @@ class SceneState:
         self.offsets: dict[str, tuple[str, float, float]] = {}
         self.builder = SceneBuilder([])
 
-    def pose(self, robot: str, d: Mapping[str, object]) -> None:
-        self.poses[robot] = (float(d["x"]), float(d["y"]), float(d["theta"]))  # type: ignore[arg-type]
+        self.skipped = 0  # messages not drawn (not a mapping, a field missing, not a finite number in range)
 
-    def formation(self, follower: str, d: Mapping[str, object]) -> None:
-        self.offsets[follower] = (str(d["leader"]), float(d["lx_d"]), float(d["ly_d"]))  # type: ignore[arg-type]
+    def pose(self, robot: str, d: object) -> bool:
+        """Take a pose message's fields (x, y, theta); False (and skipped) when they cannot be drawn."""
+        q = _pose3(d.get("x"), d.get("y"), d.get("theta")) if isinstance(d, Mapping) else None
+        if q is None:
+            self.skipped += 1
+            return False
+        self.poses[robot] = q
+        return True
+
+    def formation(self, follower: str, d: object) -> bool:
+        """Take a formation record's slot (leader, lx_d, ly_d); False (and skipped) when it cannot be drawn."""
+        if not isinstance(d, Mapping) or not isinstance(d.get("leader"), str):
+            self.skipped += 1
+            return False
+        lxd, lyd = _coord(d.get("lx_d")), _coord(d.get("ly_d"))
+        if lxd is None or lyd is None:
+            self.skipped += 1
+            return False
+        self.offsets[follower] = (str(d["leader"]), lxd, lyd)
+        return True
 
     def build(self, t_ns: int) -> tuple[bytes, bytes] | None:
         if not self.poses:

@@ -13,20 +13,53 @@ floats in their shortest round-trip form, so a recording can be recomputed exact
 
 Nothing received is trusted: every ``decode_*`` raises ``MessageError`` (a ValueError)
 for anything that is not the contract (not JSON, not an object, a field missing, of the
-wrong type or not finite), so a receiver counts and drops it in one ``except``.
+wrong type, not finite or out of range), so a receiver counts and drops it in one ``except``.
 Unknown fields are ignored, so a newer sender does not break an older receiver.
 
-Pure: encoding and decoding only, no I/O, no clock.
+Ranges (what a ground robot can mean; a value outside is a broken or hostile sender):
+
+- positions ``x``, ``y``: ``|x|, |y| <= POS_MAX`` = 1e6 m (1000 km around the origin);
+- headings ``theta``, ``e_theta``: ``|theta| <= ANGLE_MAX`` = 1e3 rad (senders wrap to (-pi, pi]);
+- speeds ``v``: ``|v| <= SPEED_MAX`` = 100 m/s; turn rates ``w``: ``|w| <= TURN_MAX`` = 100 rad/s
+  (a robot agent then clamps a command to its own, much smaller, limits);
+- times ``t`` [s since the run's start, or sim time] and durations: ``|t| <= TIME_MAX`` = 1e7 s
+  (~116 days), a duration in (0, TIME_MAX];
+- stamps ``*_ns``: integers in [0, 2**63) ns since the epoch.  Whether a stamp is in the future
+  needs "now", so the receiver checks it at the edge (``transport.Latest``, the agents), with
+  ``FUTURE_TOLERANCE_S`` = 0.5 s of slack for clock skew between hosts (``stamp_in_future``);
+- ``seq`` (every pose, cmd_vel, formation and status a process publishes): an integer in
+  [0, 2**63), per publisher (per key), from 0, +1 per message; optional (missing: None);
+- ``run_id`` (run control): 1-64 lowercase hex digits (``new_run_id``);
+- strings: at most ``STR_MAX`` = 1000 characters.
+
+The formation record's numeric fields are only required to be finite: its law terms are
+unbounded by design (eq. 42's beta is clipped to 1e300 by ``encode_formation``).
+
+Pure: encoding and decoding only, no I/O, no clock (but ``new_run_id``'s randomness).
 """
 
 from __future__ import annotations
 
 import math
+import re
+import secrets
 from typing import Any, NamedTuple
 
 import orjson
 
 SCHEMA_VERSION = 1
+
+POS_MAX = 1e6  # |x|, |y| [m]
+ANGLE_MAX = 1e3  # |theta|, |e_theta| [rad]
+SPEED_MAX = 100.0  # |v| [m/s]
+TURN_MAX = 100.0  # |w| [rad/s]
+TIME_MAX = 1e7  # |t|, durations [s]
+DIST_MAX = 1e7  # distances [m] (status dist)
+RATE_MAX = 1e6  # a measured loop rate [Hz]
+INT_MAX = 2**63 - 1  # stamps [ns], seq, counters
+STR_MAX = 1000  # characters of any string field
+FUTURE_TOLERANCE_S = 0.5  # a stamp at most this far ahead of the receiver's clock is clock skew, not the future
+RUN_ID = re.compile(r"[0-9a-f]{1,64}")
 
 
 class MessageError(ValueError):
@@ -46,31 +79,38 @@ def _obj(data: bytes | str) -> dict[str, Any]:
     return d
 
 
-def _num(d: dict[str, Any], k: str) -> float:
-    """A finite number (bool is not a number here)."""
+def _num(d: dict[str, Any], k: str, bound: float = math.inf, lo: float | None = None) -> float:
+    """A finite number (bool is not a number here) in [-bound, bound] (or [lo, bound])."""
     v = d.get(k)
     if type(v) is float:
-        if not math.isfinite(v):
-            raise MessageError(f"{k}: not finite")
-        return v
-    if type(v) is int:
-        f = float(v)  # may overflow for huge ints: OverflowError is not a ValueError
-        if not math.isfinite(f):
-            raise MessageError(f"{k}: not finite")
-        return f
-    if v is None:
+        f = v
+    elif type(v) is int:
+        try:
+            f = float(v)
+        except OverflowError:
+            raise MessageError(f"{k}: not finite") from None
+    elif v is None:
         raise MessageError(f"{k}: missing")
-    raise MessageError(f"{k}: not a number ({type(v).__name__})")
+    else:
+        raise MessageError(f"{k}: not a number ({type(v).__name__})")
+    if not math.isfinite(f):
+        raise MessageError(f"{k}: not finite")
+    if not (-bound if lo is None else lo) <= f <= bound:
+        raise MessageError(f"{k}: {f:g} out of range")
+    return f
 
 
-def _opt_num(d: dict[str, Any], k: str) -> float | None:
-    return None if d.get(k) is None else _num(d, k)
+def _opt_num(d: dict[str, Any], k: str, bound: float = math.inf, lo: float | None = None) -> float | None:
+    return None if d.get(k) is None else _num(d, k, bound, lo)
 
 
 def _int(d: dict[str, Any], k: str) -> int:
+    """An integer in [0, INT_MAX] (stamps, seq, counters)."""
     v = d.get(k)
     if type(v) is not int:
         raise MessageError(f"{k}: not an integer" if v is not None else f"{k}: missing")
+    if not 0 <= v <= INT_MAX:
+        raise MessageError(f"{k}: out of range")
     return v
 
 
@@ -82,7 +122,29 @@ def _str(d: dict[str, Any], k: str, default: str | None = None) -> str:
     v = d.get(k, default)
     if not isinstance(v, str):
         raise MessageError(f"{k}: not a string" if v is not None else f"{k}: missing")
+    if len(v) > STR_MAX:
+        raise MessageError(f"{k}: longer than {STR_MAX} characters")
     return v
+
+
+def _seq(d: dict[str, Any]) -> int | None:
+    return _opt_int(d, "seq")
+
+
+def _put_seq(d: dict[str, Any], seq: int | None) -> dict[str, Any]:
+    if seq is not None:
+        d["seq"] = seq
+    return d
+
+
+def stamp_in_future(stamp: float | None, now: float, tolerance: float = FUTURE_TOLERANCE_S) -> bool:
+    """A stamp [s since the epoch] more than ``tolerance`` after the receiver's ``now``: not to be believed."""
+    return stamp is not None and stamp > now + tolerance
+
+
+def decode_seq(data: bytes | str) -> int | None:
+    """The ``seq`` of any contract payload (None when it has none); raises MessageError as the decoders."""
+    return _seq(_obj(data))
 
 
 def _finite(x: float) -> float:
@@ -110,27 +172,37 @@ class PoseMsg(NamedTuple):
     v: float
     w: float
     stamp: float
+    seq: int | None = None  # the publisher's sequence number (None: a sender without one, or `fleet sim`)
 
 
-def encode_pose(t: float, x: float, y: float, theta: float, v: float, w: float) -> bytes:
+def encode_pose(t: float, x: float, y: float, theta: float, v: float, w: float, seq: int | None = None) -> bytes:
     """The recording's pose message (no wall-clock stamp: `fleet sim`'s)."""
-    return orjson.dumps({"v_schema": SCHEMA_VERSION, "t": t, "x": x, "y": y, "theta": theta, "v": v, "w": w})
+    d = {"v_schema": SCHEMA_VERSION, "t": t, "x": x, "y": y, "theta": theta, "v": v, "w": w}
+    return orjson.dumps(_put_seq(d, seq))
 
 
-def encode_pose_stamped(t: float, x: float, y: float, theta: float, v: float, w: float, stamp_ns: int) -> bytes:
+def encode_pose_stamped(
+    t: float, x: float, y: float, theta: float, v: float, w: float, stamp_ns: int, seq: int | None = None
+) -> bytes:
     """A pose message on Zenoh: the recording's pose fields plus ``stamp_ns`` (wall clock, ns since the epoch)."""
-    return orjson.dumps(
-        {"v_schema": SCHEMA_VERSION, "t": t, "x": x, "y": y, "theta": theta, "v": v, "w": w, "stamp_ns": stamp_ns}
-    )
+    d = {"v_schema": SCHEMA_VERSION, "t": t, "x": x, "y": y, "theta": theta, "v": v, "w": w, "stamp_ns": stamp_ns}
+    return orjson.dumps(_put_seq(d, seq))
 
 
 def decode_pose(data: bytes | str) -> PoseMsg:
     """A pose from Zenoh (``stamp_ns`` required) or from a recording (``stamp`` then = ``t``)."""
     d = _obj(data)
-    t = _num(d, "t")
+    t = _num(d, "t", TIME_MAX)
     ns = _opt_int(d, "stamp_ns")
     return PoseMsg(
-        t, _num(d, "x"), _num(d, "y"), _num(d, "theta"), _num(d, "v"), _num(d, "w"), t if ns is None else ns * 1e-9
+        t,
+        _num(d, "x", POS_MAX),
+        _num(d, "y", POS_MAX),
+        _num(d, "theta", ANGLE_MAX),
+        _num(d, "v", SPEED_MAX),
+        _num(d, "w", TURN_MAX),
+        t if ns is None else ns * 1e-9,
+        _seq(d),
     )
 
 
@@ -146,18 +218,24 @@ class CmdVel(NamedTuple):
     w: float
     stamp: float
     src_stamp: float | None = None
+    seq: int | None = None
 
 
-def encode_cmd(v: float, w: float, stamp_ns: int, src_stamp_ns: int | None = None) -> bytes:
-    return orjson.dumps(
-        {"v_schema": SCHEMA_VERSION, "v": v, "w": w, "stamp_ns": stamp_ns, "src_stamp_ns": src_stamp_ns}
-    )
+def encode_cmd(v: float, w: float, stamp_ns: int, src_stamp_ns: int | None = None, seq: int | None = None) -> bytes:
+    d = {"v_schema": SCHEMA_VERSION, "v": v, "w": w, "stamp_ns": stamp_ns, "src_stamp_ns": src_stamp_ns}
+    return orjson.dumps(_put_seq(d, seq))
 
 
 def decode_cmd(data: bytes | str) -> CmdVel:
     d = _obj(data)
     src = _opt_int(d, "src_stamp_ns")
-    return CmdVel(_num(d, "v"), _num(d, "w"), _int(d, "stamp_ns") * 1e-9, None if src is None else src * 1e-9)
+    return CmdVel(
+        _num(d, "v", SPEED_MAX),
+        _num(d, "w", TURN_MAX),
+        _int(d, "stamp_ns") * 1e-9,
+        None if src is None else src * 1e-9,
+        _seq(d),
+    )
 
 
 # --------------------------------------------------------------------------- formation record
@@ -239,10 +317,12 @@ def formation_record(
     ))  # fmt: skip
 
 
-def encode_formation(rec: FormationRecord) -> bytes:
-    """A formation record as JSON (orjson, in C: `fleet sim` writes one per follower-step)."""
+def encode_formation(rec: FormationRecord, seq: int | None = None) -> bytes:
+    """A formation record as JSON (orjson, in C: `fleet sim` writes one per follower-step); ``seq``: the
+    publisher's sequence number (`fleet up`'s followers), not a formation field (``decode_seq`` reads it)."""
     d: dict[str, Any] = dict(zip(FORMATION_FIELDS, rec, strict=True))
     d["v_schema"] = SCHEMA_VERSION
+    _put_seq(d, seq)
     data = orjson.dumps(d)
     if b":null" in data:  # orjson writes inf and NaN as null (a string value would read :"null")
         # JSON has no inf/NaN; only an unbounded law term (eq. 42's beta) can get here: clip it.
@@ -253,7 +333,17 @@ def encode_formation(rec: FormationRecord) -> bytes:
 
 
 def decode_formation(data: bytes | str) -> FormationRecord:
+    """A formation record (its ``seq``, when any, checked here and read by ``decode_formation_seq``)."""
+    return decode_formation_seq(data)[0]
+
+
+def decode_formation_seq(data: bytes | str) -> tuple[FormationRecord, int | None]:
+    """A formation record and its publisher's ``seq`` (None when it has none)."""
     d = _obj(data)
+    return _formation(d), _seq(d)
+
+
+def _formation(d: dict[str, Any]) -> FormationRecord:
     nums = [_num(d, k) for k in FORMATION_NUMERIC]
     return FormationRecord._make(
         [*nums, _str(d, "leader"), _str(d, "law", ""), _str(d, "state", "ok"), _str(d, "note", "")]
@@ -292,6 +382,8 @@ class ControllerStatus(NamedTuple):
     missed: int | None = None
     ticks: int | None = None
     stamp: float | None = None
+    rejected: int | None = None  # malformed or out-of-range messages this agent received and dropped
+    seq: int | None = None
 
 
 def encode_status(s: ControllerStatus) -> bytes:
@@ -312,15 +404,17 @@ def decode_status(data: bytes | str) -> ControllerStatus:
         _str(d, "kind"),
         _str(d, "state"),
         _str(d, "leader", ""),
-        _opt_num(d, "t"),
-        _opt_num(d, "dist"),
-        _opt_num(d, "e_theta"),
-        _opt_num(d, "v"),
-        _opt_num(d, "w"),
-        _opt_num(d, "rate_hz"),
+        _opt_num(d, "t", TIME_MAX),
+        _opt_num(d, "dist", DIST_MAX, 0.0),
+        _opt_num(d, "e_theta", ANGLE_MAX),
+        _opt_num(d, "v", SPEED_MAX),
+        _opt_num(d, "w", TURN_MAX),
+        _opt_num(d, "rate_hz", RATE_MAX, 0.0),
         _opt_int(d, "missed"),
         _opt_int(d, "ticks"),
         None if ns is None else ns * 1e-9,
+        _opt_int(d, "rejected"),
+        _seq(d),
     )
 
 
@@ -357,7 +451,7 @@ def decode_robot_status(data: bytes | str) -> RobotStatus:
     if armed is not None and not isinstance(armed, bool):
         raise MessageError("armed: not a boolean")
     mode = d.get("mode")
-    if mode is not None and not isinstance(mode, str):
+    if mode is not None and (not isinstance(mode, str) or len(mode) > STR_MAX):
         raise MessageError("mode: not a string")
     ns = _opt_int(d, "stamp_ns")
     return RobotStatus(
@@ -368,7 +462,7 @@ def decode_robot_status(data: bytes | str) -> RobotStatus:
         _str(d, "url", ""),
         mode,
         armed,
-        _opt_num(d, "elapsed_s"),
+        _opt_num(d, "elapsed_s", TIME_MAX),
         None if ns is None else ns * 1e-9,
     )
 
@@ -377,10 +471,12 @@ def decode_robot_status(data: bytes | str) -> RobotStatus:
 
 
 class RunStart(NamedTuple):
-    """`fleet up`'s start order: ``start`` [s since the epoch] the run's t = 0, ``duration`` [s]."""
+    """`fleet up`'s start order: ``start`` [s since the epoch] the run's t = 0, ``duration`` [s], ``run_id`` the
+    run's random id (``new_run_id``; "" from a sender without one), which its stop order carries."""
 
     start_ns: int
     duration: float
+    run_id: str = ""
 
     @property
     def start(self) -> float:
@@ -388,26 +484,53 @@ class RunStart(NamedTuple):
 
 
 class RunStop(NamedTuple):
-    """`fleet up`'s stop order: every robot to zero velocity; ``at_ns`` [ns since the epoch] when it was sent."""
+    """`fleet up`'s stop order: every robot to zero velocity; ``at_ns`` [ns since the epoch] when it was sent,
+    ``run_id`` the run it stops (an agent obeys only the stop of its own run: ``Runtime``)."""
 
     at_ns: int
+    run_id: str = ""
 
 
-def encode_run_start(start_ns: int, duration: float) -> bytes:
-    return orjson.dumps({"v_schema": SCHEMA_VERSION, "start_ns": start_ns, "duration": duration})
+def new_run_id() -> str:
+    """A fresh run id: 16 random hex digits."""
+    return secrets.token_hex(8)
+
+
+def _run_id(d: dict[str, Any], required: bool) -> str:
+    v = d.get("run_id")
+    if v is None and not required:
+        return ""
+    if not isinstance(v, str) or not RUN_ID.fullmatch(v):
+        raise MessageError("run_id: not 1-64 lowercase hex digits" if v is not None else "run_id: missing")
+    return v
+
+
+def encode_run_start(start_ns: int, duration: float, run_id: str = "") -> bytes:
+    d: dict[str, Any] = {"v_schema": SCHEMA_VERSION, "start_ns": start_ns, "duration": duration}
+    if run_id:
+        d["run_id"] = run_id
+    return orjson.dumps(d)
 
 
 def decode_run_start(data: bytes | str) -> RunStart:
     d = _obj(data)
-    return RunStart(_int(d, "start_ns"), _num(d, "duration"))
+    duration = _num(d, "duration", TIME_MAX)
+    if duration <= 0.0:
+        raise MessageError("duration: not positive")
+    return RunStart(_int(d, "start_ns"), duration, _run_id(d, required=False))
 
 
-def encode_run_stop(at_ns: int) -> bytes:
-    return orjson.dumps({"v_schema": SCHEMA_VERSION, "at_ns": at_ns})
+def encode_run_stop(at_ns: int, run_id: str = "") -> bytes:
+    d: dict[str, Any] = {"v_schema": SCHEMA_VERSION, "at_ns": at_ns}
+    if run_id:
+        d["run_id"] = run_id
+    return orjson.dumps(d)
 
 
 def decode_run_stop(data: bytes | str) -> RunStop:
-    return RunStop(_int(_obj(data), "at_ns"))
+    """A stop order; its ``run_id`` is required (a stop of no run stops nothing)."""
+    d = _obj(data)
+    return RunStop(_int(d, "at_ns"), _run_id(d, required=True))
 
 
 # --------------------------------------------------------------------------- schemas (MCAP, Foxglove)

@@ -15,9 +15,12 @@ A ``--connect`` endpoint that cannot be reached is an error after
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import socket
+import sys
 import threading
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -172,15 +175,54 @@ def free_port(host: str = "127.0.0.1") -> int:
 # --------------------------------------------------------------------------- receiving
 
 
+class Rejects:
+    """Received messages that were dropped (malformed, out of range, stamped in the future): counted, and
+    reported by a log line at most every ``every_s`` seconds (on stderr, the agent's log), never fatal.
+
+    ``count`` is the total (an agent's status and stats carry it)."""
+
+    def __init__(self, who: str, every_s: float = 5.0) -> None:
+        self.who = who
+        self.every_s = every_s
+        self.count = 0
+        self._since = 0  # since the last line
+        self._last_line: float | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self, what: str, why: str) -> None:
+        with self._lock:
+            self.count += 1
+            self._since += 1
+            now = time.monotonic()
+            if self._last_line is not None and now - self._last_line < self.every_s:
+                return
+            n, self._since, self._last_line = self._since, 0, now
+        line = f"{self.who}: dropped {n} bad message(s) (total {self.count}); last on {what}: {why}"
+        with contextlib.suppress(OSError, ValueError):  # a closed stderr must not make a bad message fatal
+            print(line[:500], file=sys.stderr, flush=True)
+
+
+def _why(e: BaseException) -> str:
+    return str(e).splitlines()[0][:200] if str(e) else type(e).__name__
+
+
 class Latest:
     """The newest payload of one key, stored by a tiny callback; ``event`` is set on every arrival.
 
     ``decode`` runs in the callback (orjson: microseconds), so readers get a parsed value;
-    ``received`` [s since the epoch] is the callback's wall-clock arrival time.
+    ``received`` [s since the epoch] is the callback's wall-clock arrival time.  A payload that does
+    not decode, or whose ``stamp`` is more than ``messages.FUTURE_TOLERANCE_S`` after the receiver's
+    clock (clock skew is allowed that much; more is not a time this message can have been sent at),
+    is counted in ``bad`` (and ``rejects``, when given), never stored.
     """
 
     def __init__(
-        self, decode: Callable[[bytes], Any], clock_now: Callable[[], float], event: threading.Event | None = None
+        self,
+        decode: Callable[[bytes], Any],
+        clock_now: Callable[[], float],
+        event: threading.Event | None = None,
+        rejects: Rejects | None = None,
+        what: str = "",
     ):
         self._decode = decode
         self._now = clock_now
@@ -189,17 +231,30 @@ class Latest:
         self.received: float | None = None
         self.count = 0
         self.bad = 0
+        self.rejects = rejects
+        self.what = what
 
     def __call__(self, sample: zenoh.Sample) -> None:
+        from fleet.messages import stamp_in_future
+
         try:
             v = self._decode(sample.payload.to_bytes())
-        except Exception:  # a malformed message is counted, never fatal
-            self.bad += 1
+        except Exception as e:  # a malformed message is counted, never fatal
+            self._reject(_why(e))
+            return
+        now = self._now()
+        if stamp_in_future(getattr(v, "stamp", None), now):
+            self._reject(f"stamped {v.stamp - now:.3g} s in the future")
             return
         self.value = v
-        self.received = self._now()
+        self.received = now
         self.count += 1
         self.event.set()
+
+    def _reject(self, why: str) -> None:
+        self.bad += 1
+        if self.rejects is not None:
+            self.rejects(self.what, why)
 
 
 class PoseBook:
@@ -209,15 +264,24 @@ class PoseBook:
     ``RingChannel(1)``: zenoh keeps the newest sample in Rust, and ``refresh`` (called by the agent's
     own loop, after its command is out) takes and decodes what is new.  At 20 robots and 50 Hz a
     callback per message would hand 1,000 samples a second per controller to Python threads; this
-    decodes at most one per robot per tick.  A payload that does not decode is counted in ``bad``.
+    decodes at most one per robot per tick.  A payload that does not decode, or stamped in the future
+    (as ``Latest``; needs ``clock_now``), is counted in ``bad`` (and ``rejects``, when given).
     """
 
-    def __init__(self, keys: Keys, robots: Iterable[str]) -> None:
+    def __init__(
+        self,
+        keys: Keys,
+        robots: Iterable[str],
+        clock_now: Callable[[], float] | None = None,
+        rejects: Rejects | None = None,
+    ) -> None:
         self.keys = keys
         self.robots = tuple(robots)
         self.subs: list[Any] = []
         self.latest: dict[str, Any] = {}
         self.bad = 0
+        self._now = clock_now
+        self.rejects = rejects
 
     def declare(self, session: zenoh.Session) -> list[Any]:
         """Declare the subscribers (returns them, for undeclaring)."""
@@ -227,16 +291,26 @@ class PoseBook:
         return [s for _, s in self.subs]
 
     def refresh(self) -> None:
-        from fleet.messages import decode_pose
+        from fleet.messages import decode_pose, stamp_in_future
 
         for robot, sub in self.subs:
             sample = sub.try_recv()
             if sample is None:
                 continue
             try:
-                self.latest[robot] = decode_pose(sample.payload.to_bytes())
-            except ValueError:  # a malformed message is counted, never fatal
-                self.bad += 1
+                p = decode_pose(sample.payload.to_bytes())
+            except ValueError as e:  # a malformed message is counted, never fatal
+                self._reject(robot, _why(e))
+                continue
+            if self._now is not None and stamp_in_future(p.stamp, self._now()):
+                self._reject(robot, "stamped in the future")
+                continue
+            self.latest[robot] = p
+
+    def _reject(self, robot: str, why: str) -> None:
+        self.bad += 1
+        if self.rejects is not None:
+            self.rejects(self.keys.pose(robot), why)
 
     def others(self) -> list[Any]:
         """The newest pose of every robot heard from (as of the last ``refresh``)."""

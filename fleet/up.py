@@ -399,7 +399,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
             tmp.write_text(json.dumps(doc, indent=1) + "\n")
             tmp.replace(out / "agents.json")
             start = time.time() + START_DELAY_S
-            start_msg = messages.encode_run_start(ns(start), duration)
+            start_msg = messages.encode_run_start(ns(start), duration, messages.new_run_id())
             start_pub.put(start_msg)
             print(
                 f"fleet up: {len(agents)} agents up (router {' '.join(f.listen or ['loopback'])}); "
@@ -431,7 +431,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
             reason = f"{why['signal']}" if why["signal"] else "end of duration"
             print(f"fleet up: stopping ({reason}) at t = {time.time() - start:.2f} s", flush=True)
             for _ in range(3):
-                stop_pub.put(messages.encode_run_stop(time.time_ns()))
+                stop_pub.put(messages.encode_run_stop(time.time_ns(), messages.decode_run_start(start_msg).run_id))
                 time.sleep(SETTLE_S / 3)
             ended_badly: list[str] = []
             movers = [a for a in agents if a.kind != "recorder"]

@@ -7,6 +7,19 @@ means "ready"), waits for the run's start epoch, and loops until SIGINT/SIGTERM 
 death of the `fleet up` that started it (``--exit-with-parent``); an agent started by
 hand also leaves by itself a second after the run's stop order.
 
+Run control is untrusted input too (``Runtime._on_stop``): an agent obeys a stop order only
+when it is well formed and of its own run.  Under `fleet up` the run is the one of the start
+message the agent started on (``RunStart.run_id``, random per run); a stop of another run,
+or of none, is counted and ignored.  An agent started by hand with ``--start-at`` has no start
+message: with ``--run-id ID`` it obeys only the stops of run ID; without, it obeys a well-formed
+stop of any run sent after its ``--start-at`` (and not stamped in the future).  Every other
+message it drops (malformed, out of range, stamped in the future) is counted in
+``Runtime.rejects`` (its status and stats) and reported by a log line at most every 5 s.
+
+A SIGINT or SIGTERM that arrives before ``Runtime`` installs its handlers (while the agent
+starts: the scenario, the imports) is kept by the early handler ``run`` installs first, and the
+agent then leaves as if it came just after (exit status 0, robot never driven).
+
 An agent registers what its exit does as it declares things (``rt.on_exit``,
 ``rt.undeclare_at_exit``, ``rt.stats_at_exit``); leaving the session however it
 happens (return, exception, signal) runs it, while the session is still open, in one
@@ -64,6 +77,7 @@ class AgentConfig:
     clock: Clock = field(default_factory=WallClock)
     host: str = "127.0.0.1"
     port: int = 8765
+    run_id: str | None = None  # with --start-at: the run whose stop orders count (--run-id)
 
 
 def controller_kind(sc: Scenario, robot: str) -> str:
@@ -117,11 +131,37 @@ class ExitSteps:
             raise first
 
 
-def zero_commands(pub: Any, clock: Clock) -> None:
+class Seq:
+    """A publisher's sequence numbers (``messages``' ``seq``): 0, 1, 2, ... one per message put."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def __call__(self) -> int:
+        n = self.n
+        self.n += 1
+        return n
+
+
+def zero_commands(pub: Any, clock: Clock, seq: Seq | None = None) -> None:
     """Command zero velocity on ``pub`` (a ``cmd_vel`` publisher), ``ZERO_COMMANDS`` times."""
-    data = messages.encode_cmd(0.0, 0.0, ns(clock.now()))
+    now_ns = ns(clock.now())
     for _ in range(ZERO_COMMANDS):
-        pub.put(data)
+        pub.put(messages.encode_cmd(0.0, 0.0, now_ns, seq=seq() if seq is not None else None))
+
+
+# Signals that came before ``Runtime`` installed its handlers (``run`` installs ``_early_signal`` first).
+_EARLY: list[int] = []
+
+
+def _early_signal(signum: int, frame: object) -> None:
+    _EARLY.append(signum)
+
+
+def install_early_signals() -> None:
+    """Keep a SIGINT/SIGTERM that comes while the agent starts, for ``Runtime`` to act on (no traceback)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _early_signal)
 
 
 class Runtime:
@@ -138,13 +178,21 @@ class Runtime:
         self.linger = STOP_LINGER_S if cfg.kind != "recorder" else 2 * STOP_LINGER_S
         self.why = ""
         self._ppid = os.getppid() if cfg.exit_with_parent else None
-        self._start = transport.Latest(messages.decode_run_start, cfg.clock.now, self.wake)
-        self.bad_run = 0  # malformed run-control messages dropped
+        # Every message this agent drops, counted here and reported by a rate-limited line (its stats, its status).
+        self.rejects = transport.Rejects(f"{cfg.kind} {cfg.name}")
+        self._start = transport.Latest(
+            messages.decode_run_start, cfg.clock.now, self.wake, self.rejects, self.keys.start
+        )
+        self.run_id: str | None = cfg.run_id  # the run whose stop orders count (set by the start message)
+        self.bad_run = 0  # run-control messages dropped (malformed, or of another run)
         self.exit = ExitSteps()
         self.t0_cpu = time.process_time()
         self.t0_wall = time.time()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
+        if _EARLY:  # a signal came before the handlers were installed: leave as if it came now
+            self._on_signal(_EARLY[0], None)
+            _EARLY.clear()
         # `fleet up` sends SIGUSR1 to an agent that has not stopped in time, before SIGKILL: every
         # thread's traceback then lands in the agent's log, so a hang says where it was.
         faulthandler.register(signal.SIGUSR1, all_threads=True)
@@ -158,14 +206,37 @@ class Runtime:
 
     def _on_stop(self, sample: Any) -> None:
         try:
-            messages.decode_run_stop(sample.payload.to_bytes())
-        except messages.MessageError:
-            self.bad_run += 1  # not a stop order: counted, never acted on
+            stop = messages.decode_run_stop(sample.payload.to_bytes())
+        except messages.MessageError as e:
+            self._bad_run(f"not a stop order: {e}")  # counted, never acted on
+            return
+        why = self.stop_refused(stop, self.cfg.clock.now())
+        if why:
+            self._bad_run(why)
             return
         if not self.run_stopped:
             self.run_stopped = True
             self.stopped_at = time.monotonic()
         self.wake.set()
+
+    def _bad_run(self, why: str) -> None:
+        self.bad_run += 1
+        self.rejects(self.keys.stop, why)
+
+    def stop_refused(self, stop: messages.RunStop, now: float) -> str:
+        """Why the well-formed ``stop`` is not to be obeyed at ``now`` [s since the epoch] ("" when it is)."""
+        if messages.stamp_in_future(stop.at_ns * 1e-9, now):
+            return "a stop order stamped in the future"
+        run_id = self.run_id
+        if run_id is None and self.cfg.start_at is None:
+            started = self._start.value  # waiting for the start: the run that is announcing itself
+            run_id = started.run_id if started is not None else None
+        if run_id is not None:
+            return "" if stop.run_id == run_id else f"a stop order of another run ({stop.run_id})"
+        if self.cfg.start_at is not None:  # started by hand, no --run-id: any run's stop sent after our start
+            ok = stop.at_ns * 1e-9 >= self.cfg.start_at - messages.FUTURE_TOLERANCE_S
+            return "" if ok else "a stop order sent before this agent's --start-at"
+        return "a stop order before any start"
 
     def subscribe_run(self, session: Any) -> list[Any]:
         return [
@@ -228,6 +299,7 @@ class Runtime:
         while self.check():
             v = self._start.value
             if v is not None:
+                self.run_id = v.run_id
                 return float(v.start)
             self._start.event.wait(0.1)
             self._start.event.clear()
@@ -264,6 +336,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stats", default=None, help="write this agent's figures (rate, CPU, memory) as JSON here at exit")
     p.add_argument(
         "--exit-with-parent", action="store_true", help="stop the robot and exit when the parent process dies"
+    )
+    p.add_argument(
+        "--run-id",
+        default=None,
+        help="with --start-at: obey only the stop orders of this run (default: any run's stop sent after --start-at)",
     )
     p.add_argument(
         "--url",
@@ -303,6 +380,9 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
         if kind in ROBOT_KIND.values() and ROBOT_KIND[sc.backend_of(name)] != kind:
             want = ROBOT_KIND[sc.backend_of(name)]
             raise ValueError(f"robot {name!r} has backend {sc.backend_of(name)}; run it as `{want}`")
+    run_id = getattr(a, "run_id", None)
+    if run_id is not None and (a.start_at is None or not messages.RUN_ID.fullmatch(run_id)):
+        raise ValueError("--run-id takes 1-64 lowercase hex digits, with --start-at")
     url = getattr(a, "url", None)
     if url is not None:
         if kind != "mavlink_bridge":
@@ -321,10 +401,12 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
         host=a.ws_host,
         port=a.port,
         url=url,
+        run_id=run_id,
     )
 
 
 def run(kind: str, a: argparse.Namespace) -> int:
+    install_early_signals()  # first: a signal from here on is kept until Runtime acts on it
     import importlib
 
     from fleet.scenario import ScenarioError
@@ -339,6 +421,8 @@ def run(kind: str, a: argparse.Namespace) -> int:
     except transport.TransportError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # a SIGINT before even the early handler: no robot driven yet
+        return 130
 
 
 def cli(kind: str, argv: list[str] | None = None) -> int:

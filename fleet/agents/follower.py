@@ -13,6 +13,10 @@ formation record, status and figures.  A tick more than half a period after its 
 (the new leader pose, or the timer) is a missed deadline; a tick more than 1.5 periods
 after the previous one is a gap.  At exit (``Runtime.session``): zero commands, a
 ``stopped`` status, then the undeclares and the stats.
+
+What it receives is untrusted (``transport.Latest``, ``transport.PoseBook``): a pose or status that
+does not decode, is out of range or stamped in the future is dropped and counted (``rejected`` in
+its status and stats, a log line at most every 5 s).  Every message it publishes carries ``seq``.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from __future__ import annotations
 import sys
 
 from fleet import messages, transport
-from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli, robot_kinds, zero_commands
+from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli, robot_kinds, zero_commands
 from fleet.build import build_follower
 from fleet.clock import ns
 from fleet.follower import OK, STOPPED, FollowerCore, Tick
@@ -43,12 +47,14 @@ def stopped(tick: Tick, core: FollowerCore) -> Tick:
     return Tick(0.0, 0.0, STOPPED, rec)
 
 
-def status(name: str, leader: str, start: float, now: float, tick: Tick, sched: FollowerSchedule) -> ControllerStatus:
-    """The follower's status after ``tick`` at ``now`` [s since the epoch]."""
+def status(
+    name: str, leader: str, start: float, now: float, tick: Tick, sched: FollowerSchedule, rejected: int | None = None
+) -> ControllerStatus:
+    """The follower's status after ``tick`` at ``now`` [s since the epoch] (``rejected``: messages it dropped)."""
     rec = tick.record
     return ControllerStatus(
         name, "follower", tick.state, leader, now - start, rec.dist if rec else None, rec.e_theta if rec else None,
-        tick.v, tick.w, sched.rate_hz, sched.missed, sched.ticks, now,
+        tick.v, tick.w, sched.rate_hz, sched.missed, sched.ticks, now, rejected,
     )  # fmt: skip
 
 
@@ -61,9 +67,11 @@ def main(cfg: AgentConfig) -> int:
     rt = Runtime(cfg)
     keys = rt.keys
     period = 1.0 / fc.control_rate_hz
-    lead = transport.Latest(messages.decode_pose, clock.now, rt.wake)
-    own = transport.Latest(messages.decode_pose, clock.now)
-    lstatus = transport.Latest(messages.decode_status, clock.now)
+    rej = rt.rejects
+    lead = transport.Latest(messages.decode_pose, clock.now, rt.wake, rej, keys.pose(leader))
+    own = transport.Latest(messages.decode_pose, clock.now, None, rej, keys.pose(name))
+    lstatus = transport.Latest(messages.decode_status, clock.now, None, rej, keys.status(leader))
+    cmd_seq, form_seq, st_seq = Seq(), Seq(), Seq()
     alive = transport.AliveWatch(keys)
     need = robot_kinds(sc, leader)
     status_timeout = max(1.0, 3.0 / fc.status_rate_hz)
@@ -73,7 +81,8 @@ def main(cfg: AgentConfig) -> int:
     react_ms: list[float] = []  # its arrival -> the cmd_vel put [ms]
     # With the safety filter on, every other robot's pose too, read by the loop (docs/safety.md: the cost).
     safe = sc.safety_of(name).enabled
-    book = transport.PoseBook(keys, [r.name for r in sc.robots if r.name not in (leader, name)] if safe else [])
+    others = [r.name for r in sc.robots if r.name not in (leader, name)] if safe else []
+    book = transport.PoseBook(keys, others, clock.now, rej)
     with rt.session(f"for follower {name}") as s:
         rt.undeclare_at_exit(s.declare_subscriber(keys.pose(leader), lead))
         rt.undeclare_at_exit(s.declare_subscriber(keys.pose(name), own))
@@ -84,18 +93,28 @@ def main(cfg: AgentConfig) -> int:
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
         form_pub = s.declare_publisher(keys.formation(name))
         st_pub = s.declare_publisher(keys.status(name))
-        rt.on_exit(ExitStep.STOP_ROBOT, lambda: zero_commands(cmd_pub, clock))
+        rt.on_exit(ExitStep.STOP_ROBOT, lambda: zero_commands(cmd_pub, clock, cmd_seq))
         rt.on_exit(
             ExitStep.FINAL_STATUS,
             lambda: st_pub.put(
-                messages.encode_status(ControllerStatus(name, "follower", STOPPED, leader, stamp=clock.now()))
+                messages.encode_status(
+                    ControllerStatus(
+                        name, "follower", STOPPED, leader, stamp=clock.now(), rejected=rej.count, seq=st_seq()
+                    )
+                )
             ),
         )
         rt.stats_at_exit(
-            lambda: {**sched.stats(), "hop_in_ms": hop_in_ms, "react_ms": react_ms, "bad_pose": book.bad + lead.bad}
+            lambda: {
+                **sched.stats(),
+                "hop_in_ms": hop_in_ms,
+                "react_ms": react_ms,
+                "bad_pose": book.bad + lead.bad + own.bad,
+                "rejected": rej.count,
+            }
         )
         rt.declare_token(s)
-        st_pub.put(messages.encode_status(ControllerStatus(name, "follower", messages.WAITING, leader)))
+        st_pub.put(messages.encode_status(ControllerStatus(name, "follower", messages.WAITING, leader, seq=st_seq())))
         start = rt.wait_start()
         if start is None:
             return 0
@@ -125,14 +144,17 @@ def main(cfg: AgentConfig) -> int:
                 tick = tick._replace(state=messages.WAITING)
             if rt.run_stopped:
                 tick = stopped(tick, core)
-            cmd_pub.put(messages.encode_cmd(tick.v, tick.w, ns(now), ns(lp.stamp) if lp is not None else None))
+            cmd_pub.put(
+                messages.encode_cmd(tick.v, tick.w, ns(now), ns(lp.stamp) if lp is not None else None, cmd_seq())
+            )
             # ---- after the put
             _after_tick(lead, lp, fresh, clock.now(), hop_in_ms, react_ms)
             if tick.record is not None:
-                form_pub.put(messages.encode_formation(tick.record))
+                form_pub.put(messages.encode_formation(tick.record, form_seq()))
             sched.on_tick(now, deadline, fresh, lead.received, tick.state == OK)
             if every.due(now, tick.state):
-                st_pub.put(messages.encode_status(status(name, leader, start, now, tick, sched)))
+                st = status(name, leader, start, now, tick, sched, rej.count)
+                st_pub.put(messages.encode_status(st._replace(seq=st_seq())))
             book.refresh()  # the neighbours for the next tick (moved to its instant by their stamps)
         return 0
 

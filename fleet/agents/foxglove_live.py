@@ -10,6 +10,11 @@ and, through the ``foxglove-sdk`` WebSocket server (loopback by default), publis
 
 Open Foxglove, "Open connection", ``ws://127.0.0.1:8765``.  The Zenoh callbacks only
 store the latest message; the loop does the encoding and sending.
+
+Only the contract is passed on: a message of a robot not in the scenario, or one that does not
+decode (``messages.decode_pose`` / ``decode_formation``: types, finite, ranges), is dropped and
+counted (``rejected`` in the stats, a log line at most every 5 s); the scene skips what it
+cannot draw.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import time
 import foxglove
 import orjson
 
-from fleet import record
+from fleet import messages, record
 from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli
 from fleet.foxglove import SceneState, schemas
 
@@ -46,8 +51,10 @@ def main(cfg: AgentConfig) -> int:
     chans: dict[str, foxglove.Channel] = {}
     scene = SceneState()
     sent = 0
+    robots = {r.name for r in sc.robots}
+    decode = {"pose": messages.decode_pose, "formation": messages.decode_formation}
     rt.on_exit(ExitStep.CLOSE, server.stop)
-    rt.stats_at_exit(lambda: {"scenes_sent": sent, "port": server.port})
+    rt.stats_at_exit(lambda: {"scenes_sent": sent, "port": server.port, "rejected": rt.rejects.count})
     with rt.session("for the Foxglove live view") as s:
         rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, on_msg))
         rt.undeclare_at_exit(s.declare_subscriber(keys.all_formation, on_msg))
@@ -59,6 +66,14 @@ def main(cfg: AgentConfig) -> int:
             while inbox:
                 key, data = inbox.popleft()
                 robot, kind = keys.split(key)
+                if robot not in robots or kind not in decode:
+                    rt.rejects(key[:100], "not a robot of the scenario")
+                    continue
+                try:
+                    decode[kind](data)
+                except messages.MessageError as e:
+                    rt.rejects(key, str(e))
+                    continue
                 ch = chans.get(key)
                 if ch is None:
                     ch = chans[key] = foxglove.Channel(f"/{key}", schema=json_schemas[kind], message_encoding="json")

@@ -6,6 +6,9 @@ in its way, as in `fleet sim`), on the grid
 ``start + k * period`` (``fleet.schedule.FixedRate``: a late tick skips the slots it
 overran and counts them as missed), and a status (``ok``; ``stopped`` after the run's
 stop order).  At exit (``Runtime.session``) it commands zero, then says ``stopped``.
+Poses it receives (safety filter on) are untrusted: malformed, out of range or stamped in the
+future ones are dropped and counted (``rejected`` in its status and stats); what it publishes
+carries ``seq``.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from __future__ import annotations
 import sys
 
 from fleet import messages, transport
-from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli, zero_commands
+from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli, zero_commands
 from fleet.build import build_leader
 from fleet.clock import ns
 from fleet.messages import OK, STOPPED, WAITING, ControllerStatus
@@ -27,10 +30,12 @@ def main(cfg: AgentConfig) -> int:
     keys = rt.keys
     period = 1.0 / fc.control_rate_hz
     grid = FixedRate(0.0, period)  # replaced at the run's start; the stats read whichever is current
-    own = transport.Latest(messages.decode_pose, clock.now)
+    rej = rt.rejects
+    own = transport.Latest(messages.decode_pose, clock.now, None, rej, keys.pose(name))
     # With the safety filter on: its own pose and every other robot's, so it stops for what is in its way.
     safe = sc.safety_of(name).enabled
-    book = transport.PoseBook(keys, [r.name for r in sc.robots if r.name != name] if safe else [])
+    book = transport.PoseBook(keys, [r.name for r in sc.robots if r.name != name] if safe else [], clock.now, rej)
+    cmd_seq, st_seq = Seq(), Seq()
     with rt.session(f"for leader {name}") as s:
         if safe:
             rt.undeclare_at_exit(s.declare_subscriber(keys.pose(name), own))
@@ -38,14 +43,20 @@ def main(cfg: AgentConfig) -> int:
                 rt.undeclare_at_exit(sub)
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
         st_pub = s.declare_publisher(keys.status(name))
-        rt.on_exit(ExitStep.STOP_ROBOT, lambda: zero_commands(cmd_pub, clock))
+        rt.on_exit(ExitStep.STOP_ROBOT, lambda: zero_commands(cmd_pub, clock, cmd_seq))
         rt.on_exit(
             ExitStep.FINAL_STATUS,
-            lambda: st_pub.put(messages.encode_status(ControllerStatus(name, "leader", STOPPED, stamp=clock.now()))),
+            lambda: st_pub.put(
+                messages.encode_status(
+                    ControllerStatus(name, "leader", STOPPED, stamp=clock.now(), rejected=rej.count, seq=st_seq())
+                )
+            ),
         )
-        rt.stats_at_exit(lambda: {"ticks": grid.ticks, "missed": grid.missed, "bad_pose": book.bad + own.bad})
+        rt.stats_at_exit(
+            lambda: {"ticks": grid.ticks, "missed": grid.missed, "bad_pose": book.bad + own.bad, "rejected": rej.count}
+        )
         rt.declare_token(s)
-        st_pub.put(messages.encode_status(ControllerStatus(name, "leader", WAITING)))
+        st_pub.put(messages.encode_status(ControllerStatus(name, "leader", WAITING, seq=st_seq())))
         start = rt.wait_start()
         if start is None:
             return 0
@@ -67,11 +78,11 @@ def main(cfg: AgentConfig) -> int:
                 v, w = core.step(now, own.value, book.others())
             else:
                 v, w = core.step(now)
-            cmd_pub.put(messages.encode_cmd(v, w, ns(now)))
+            cmd_pub.put(messages.encode_cmd(v, w, ns(now), seq=cmd_seq()))
             state = STOPPED if rt.run_stopped else OK
             if every.due(now, state):
                 st = ControllerStatus(name, "leader", state, "", now - start, None, None, v, w, grid.rate_hz,
-                                      grid.missed, grid.ticks, now)  # fmt: skip
+                                      grid.missed, grid.ticks, now, rej.count, st_seq())  # fmt: skip
                 st_pub.put(messages.encode_status(st))
         return 0
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from fleet import geo, messages
-from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli
+from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli
 from fleet.build import initial_poses
 from fleet.clock import ns
 from fleet.mavlink_link import (
@@ -133,7 +133,9 @@ class BridgeSettings:
 class CommandIntake:
     """``cmd_vel`` payloads -> the newest command, clipped to the rover's limits (pure: fed arrival times).
 
-    Malformed payloads are counted in ``bad`` and never acted on; ``latencies_ms`` gets, once per leader
+    Malformed payloads (``messages.decode_cmd``: types, finite, ranges) and commands stamped more than
+    ``messages.FUTURE_TOLERANCE_S`` after their arrival are counted in ``bad`` (and ``rejects``, when
+    given: a rate-limited log line) and never acted on; ``latencies_ms`` gets, once per leader
     pose answered, the time [ms] from that pose's stamp to the command's arrival (both wall clock).
     """
 
@@ -142,6 +144,8 @@ class CommandIntake:
     bad: int = 0
     latencies_ms: list[float] = field(default_factory=list)
     _last_src: float | None = None
+    rejects: Any = None  # transport.Rejects
+    what: str = "cmd_vel"
 
     def take(self, received: Iterable[tuple[float, bytes]]) -> tuple[float, float] | None:
         """The newest valid (v [m/s], w [rad/s]) of ``received`` ((arrival [s since the epoch], payload)), or None."""
@@ -149,8 +153,11 @@ class CommandIntake:
         for recv, data in received:
             try:
                 msg = messages.decode_cmd(data)
-            except messages.MessageError:
-                self.bad += 1
+            except messages.MessageError as e:
+                self._reject(str(e))
+                continue
+            if messages.stamp_in_future(msg.stamp, recv):
+                self._reject("stamped in the future")
                 continue
             cmd = clip_command(msg.v, msg.w, self.v_max_m_s, self.w_max_rad_s)
             src = msg.src_stamp
@@ -158,6 +165,11 @@ class CommandIntake:
                 self.latencies_ms.append((recv - src) * 1e3)
                 self._last_src = src
         return cmd
+
+    def _reject(self, why: str) -> None:
+        self.bad += 1
+        if self.rejects is not None:
+            self.rejects(self.what, why)
 
 
 @dataclass
@@ -339,7 +351,8 @@ class _Bridge:
         self.clock = cfg.clock
         self.inbox: collections.deque[tuple[float, bytes]] = collections.deque()
         self.events: collections.deque[LinkEvent] = collections.deque()
-        self.intake = CommandIntake(bs.v_max_m_s, bs.w_max_rad_s)
+        self.intake = CommandIntake(bs.v_max_m_s, bs.w_max_rad_s, rejects=rt.rejects, what=rt.keys.cmd_vel(bs.name))
+        self.seq = Seq()  # the pose publisher's
         self.stats: dict[str, Any] = {"published": 0, "targets_sent": 0, "timed_out": 0, "resumed": 0, "takeovers": 0}
         keys = rt.keys
         self.session = session  # rt.session's: already subscribed to the run's start and stop
@@ -353,7 +366,14 @@ class _Bridge:
         rt.on_exit(ExitStep.STOP_ROBOT, self._stop_robot)
         rt.on_exit(ExitStep.FINAL_STATUS, self._final_status)
         rt.on_exit(ExitStep.CLOSE, self._close)
-        rt.stats_at_exit(lambda: {**self.stats, "bad_cmd": self.intake.bad, "latency_ms": self.intake.latencies_ms})
+        rt.stats_at_exit(
+            lambda: {
+                **self.stats,
+                "bad_cmd": self.intake.bad,
+                "latency_ms": self.intake.latencies_ms,
+                "rejected": rt.rejects.count,
+            }
+        )
 
     # callbacks on other threads: tiny, stamp and queue
 
@@ -495,7 +515,9 @@ class _Bridge:
 
     def _publish(self, p: RoverPose, stamp: float) -> None:
         assert self.start is not None
-        self.pub.put(messages.encode_pose_stamped(stamp - self.start, p.x, p.y, p.theta, p.v, p.w, ns(stamp)))
+        self.pub.put(
+            messages.encode_pose_stamped(stamp - self.start, p.x, p.y, p.theta, p.v, p.w, ns(stamp), self.seq())
+        )
         self.stats["published"] += 1
 
     def refused(self, e: CommandRefused) -> int:
@@ -532,7 +554,9 @@ class _Bridge:
             p = link.pose()
             if p is not None:
                 now = self.clock.now()
-                self.pub.put(messages.encode_pose_stamped(now - self.start, p.x, p.y, p.theta, p.v, p.w, ns(now)))
+                self.pub.put(
+                    messages.encode_pose_stamped(now - self.start, p.x, p.y, p.theta, p.v, p.w, ns(now), self.seq())
+                )
         if self.status.state not in ("refused", "link_error"):
             self.status.set("stopped", "bridge exiting", link)
 

@@ -8,6 +8,12 @@ command lets a chain run like the simulator, leaders first, within one control
 period.  Stops by itself when commands are older than ``fleet.cmd_timeout`` and for
 good on `fleet up`'s stop order or at exit (``Runtime.session``: halt, then a last pose
 at rest).
+
+Commands are untrusted: one that does not decode (``messages.decode_cmd``: types, finite,
+ranges) or is stamped in the future (beyond ``messages.FUTURE_TOLERANCE_S``) is dropped and
+counted (``Runtime.rejects``: a log line at most every 5 s, ``rejected`` in the stats); the rest
+is clamped to the robot's limits (its ``control.limits``; a root's: the scenario's), so no
+message can drive it faster than its scenario allows.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ import collections
 import sys
 
 from fleet import messages
-from fleet.agents.common import AgentConfig, ExitStep, Runtime, cli
+from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli
 from fleet.build import initial_poses
 from fleet.clock import ns
 from fleet.robot import SimRobotCore
@@ -39,6 +45,8 @@ def main(cfg: AgentConfig) -> int:
     last_src = None
     published = 0
     bad = 0  # malformed commands dropped
+    lim = (sc.control if sc.robot(name).leader is None else sc.control_of(name)).limits
+    seq = Seq()
     core: SimRobotCore | None = None  # for the stats, which are written also when the run never started
     with rt.session(f"for sim_robot {name}") as s:
         rt.undeclare_at_exit(s.declare_subscriber(keys.cmd_vel(name), on_cmd))
@@ -49,17 +57,21 @@ def main(cfg: AgentConfig) -> int:
                 "timed_out": core.timed_out if core else 0,
                 "latency_ms": latencies_ms,
                 "bad_cmd": bad,
+                "clamped_cmd": core.clamped if core else 0,
+                "rejected": rt.rejects.count,
             }
         )
         rt.declare_token(s)
         start = rt.wait_start()
         if start is None:
             return 0
-        core = robot = SimRobotCore(x0, y0, th0, t=start, cmd_timeout=fc.cmd_timeout)
+        core = robot = SimRobotCore(
+            x0, y0, th0, t=start, cmd_timeout=fc.cmd_timeout, v_max=lim.v_max, v_min=lim.v_min, w_max=lim.w_max
+        )
 
         def final_pose() -> None:  # the robot at rest, for its followers and the recording
             now = clock.now()
-            pub.put(messages.encode_pose_stamped(now - start, robot.x, robot.y, robot.theta, 0.0, 0.0, ns(now)))
+            pub.put(messages.encode_pose_stamped(now - start, robot.x, robot.y, robot.theta, 0.0, 0.0, ns(now), seq()))
 
         rt.on_exit(ExitStep.STOP_ROBOT, lambda: robot.halt(clock.now()))
         rt.on_exit(ExitStep.FINAL_STATUS, final_pose)
@@ -80,10 +92,18 @@ def main(cfg: AgentConfig) -> int:
                 recv, data = inbox.popleft()
                 try:
                     cmd = messages.decode_cmd(data)
-                except messages.MessageError:
+                except messages.MessageError as e:
                     bad += 1  # counted and dropped, never acted on
+                    rt.rejects(keys.cmd_vel(name), str(e))
                     continue
-                robot.command(recv, cmd.v, cmd.w)
+                if messages.stamp_in_future(cmd.stamp, recv):
+                    bad += 1
+                    rt.rejects(keys.cmd_vel(name), "stamped in the future")
+                    continue
+                if not robot.command(recv, cmd.v, cmd.w):
+                    bad += 1
+                    rt.rejects(keys.cmd_vel(name), "not finite")
+                    continue
                 got = True
                 src = cmd.src_stamp
                 if src is not None and src != last_src:  # the first answer to each leader pose
@@ -95,7 +115,9 @@ def main(cfg: AgentConfig) -> int:
             if got or now >= deadline:
                 robot.advance(now)
                 pub.put(
-                    messages.encode_pose_stamped(now - start, robot.x, robot.y, robot.theta, robot.v, robot.w, ns(now))
+                    messages.encode_pose_stamped(
+                        now - start, robot.x, robot.y, robot.theta, robot.v, robot.w, ns(now), seq()
+                    )
                 )
                 published += 1
                 last_pub, by_cmd = now, got
