@@ -61,6 +61,8 @@ FILE_TIERS = {
     "test_sim.py": "unit",  # (mixed) the CLI test takes fleet_cmd
     "test_style.py": "system",  # runs ruff
     "test_transport.py": "system",  # (mixed) the key layout alone: unit
+    "test_untrusted_unit.py": "unit",
+    "test_untrusted_fleet.py": "system",
     "test_zenoh_fleet.py": "system",
 }
 
