@@ -7,6 +7,7 @@ matplotlib finds ffmpeg.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +22,16 @@ def _triangle(x: float, y: float, th: float, size: float) -> np.ndarray:
     return pts @ np.array([[c, s], [-s, c]]) + [x, y]
 
 
-def animate(rec: Recording, out: str | Path, fps: int = 10, max_frames: int = 200, trail_s: float = 15.0) -> Path:
-    """Write the animation to ``out`` (.gif or .mp4); returns the path."""
+def animate(
+    rec: Recording,
+    out: str | Path,
+    fps: int = 10,
+    max_frames: int = 200,
+    trail_s: float = 15.0,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Write the animation to ``out`` (.gif or .mp4); returns the path.  ``progress(frame, frames)`` is called
+    as each frame is written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -102,6 +111,6 @@ def animate(rec: Recording, out: str | Path, fps: int = 10, max_frames: int = 20
             raise ValueError("no ffmpeg found for .mp4; use a .gif file name")
         writer = animation.FFMpegWriter(fps=fps)
     out.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(str(out), writer=writer, dpi=80)
+    anim.save(str(out), writer=writer, dpi=80, progress_callback=progress)
     plt.close(fig)
     return out

@@ -21,6 +21,8 @@ import json
 import math
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +35,9 @@ from fleet.model import relative_core
 from fleet.ops import NumpyOps
 from fleet.record_memory import MemorySink, Tee
 from fleet.scenario import LAW_NAMES, Scenario, ScenarioError, SweepCfg, load, with_law
+
+# The batch engine's budget for one sweep [robot-steps] (numpy: ~1e7-1e8 robot-steps/s).
+MAX_SWEEP_WORK = 10_000_000_000
 
 # Increments of w below this [rad/s] are rounding noise on a settled command, not chattering.
 CHATTER_DW_EPS = 1e-9
@@ -137,9 +142,14 @@ def run_compare(
 ) -> dict[str, Any]:
     """Run ``laws`` on the scenario; write DIR/<law>/run.mcap, compare.json, compare.png; return the JSON dict."""
     from fleet import record, sim
+    from fleet.cli import out_dir, progress_bar
+    from fleet.scenario import check_duration, check_sim_work, check_steps
 
     sc0 = load(scenario_path)
-    out.mkdir(parents=True, exist_ok=True)
+    dur = check_duration(sc0, scenario_path, duration)
+    check_sim_work(sc0, scenario_path, dur)
+    out = out_dir(out)
+    n = check_steps(sc0.step, dur)
     meas = sc0.measurement.model_dump() if sc0.measurement is not None else None
     result: dict[str, Any] = {
         "scenario": sc0.name,
@@ -151,19 +161,27 @@ def run_compare(
         "laws": {},
     }
     recs = {}
-    for law in laws:
-        sc = with_law(sc0, law)
-        d = out / law
-        d.mkdir(parents=True, exist_ok=True)
-        path = d / "run.mcap"
-        meta = record.sim_metadata("fleet compare", sc, scenario_path, duration, law=law)
-        mem = MemorySink(str(path), meta)  # the file's values, without reading it back
-        with record.McapWriter(path, metadata=meta) as w:
-            sim.Simulator(sc).run(duration=duration, sink=Tee(record.SimSink(w), mem))
-        rec = mem.recording()
-        fm, overall = run_metrics(rec, sc)
-        result["laws"][law] = {"recording": f"{law}/run.mcap", "min_inter_robot_dist": overall, "followers": fm}
-        recs[law] = rec
+    total = n * len(laws)
+    with progress_bar("fleet compare", total, total * len(sc0.robots)) as prog:
+        for i, law in enumerate(laws):
+            sc = with_law(sc0, law)
+            d = out_dir(out / law)
+            path = d / "run.mcap"
+            meta = record.sim_metadata("fleet compare", sc, scenario_path, duration, law=law)
+            mem = MemorySink(str(path), meta)  # the file's values, without reading it back
+
+            def step(k: int, _n: int, base: int = i * n) -> None:
+                if prog is not None:
+                    prog(base + k, total)
+
+            with record.McapWriter(path, metadata=meta) as w:
+                sim.Simulator(sc).run(
+                    duration=duration, sink=Tee(record.SimSink(w), mem), progress=step if prog else None
+                )
+            rec = mem.recording()
+            fm, overall = run_metrics(rec, sc)
+            result["laws"][law] = {"recording": f"{law}/run.mcap", "min_inter_robot_dist": overall, "followers": fm}
+            recs[law] = rec
     text = json.dumps(finite_or_none(result), indent=2, allow_nan=False, default=_json_default)
     (out / "compare.json").write_text(text + "\n")
     if figures:
@@ -324,6 +342,8 @@ def run_sweep(
     import yaml
 
     from fleet import batch
+    from fleet.cli import CliError, out_dir
+    from fleet.scenario import MAX_DURATION, MIN_STEP, check_duration, check_steps
 
     sc = load(scenario_path)
     if sc.measurement is not None and sc.measurement.active:
@@ -337,13 +357,26 @@ def run_sweep(
     if law is not None:
         sc = with_law(sc, law)
     if step is not None:
+        if not (math.isfinite(step) and MIN_STEP <= step <= MAX_DURATION):
+            raise CliError(f"--step: want a finite step in [{MIN_STEP:g}, {MAX_DURATION:g}] s, got {step}")
         sc = sc.model_copy(update={"step": step})
+    dur = check_duration(sc, scenario_path, duration)
+    try:
+        steps = check_steps(sc.step, dur)
+    except ValueError as e:
+        raise ScenarioError(scenario_path, str(e), "--step" if step is not None else "duration") from None
+    if samples * len(sc.robots) * steps > MAX_SWEEP_WORK:
+        raise CliError(
+            f"--samples {samples}: {samples} samples x {len(sc.robots)} robots x {steps} steps is more than the "
+            f"{MAX_SWEEP_WORK:.0e} robot-steps a sweep takes on (fewer samples or a shorter duration)"
+        )
+    out = out_dir(out)
     cfg = cfg or sc.sweep or SweepCfg()
     ic = batch.sample_initial(sc, samples, cfg)
     t0 = time.perf_counter()
-    res = batch.run(sc, ic, duration=duration)
+    with _spinner(f"fleet sweep: {samples} samples x {steps} steps", samples * len(sc.robots) * steps):
+        res = batch.run(sc, ic, duration=duration)
     elapsed = time.perf_counter() - t0
-    out.mkdir(parents=True, exist_ok=True)
     fol = res.followers
     tails = np.stack([f.tail_err for f in fol.values()])  # (followers, N)
     worst_per_sample = tails.max(axis=0)
@@ -409,6 +442,23 @@ def run_sweep(
     if figures:
         plot_sweep(summary, res, cfg.tol, out / "sweep_hist.png")
     return summary
+
+
+@contextmanager
+def _spinner(label: str, work: int) -> Iterator[None]:
+    """rich's spinner with elapsed time on stderr while the batch engine runs (one numpy call: no fraction)."""
+    from fleet.cli import PROGRESS_MIN_WORK
+
+    if not sys.stderr.isatty() or work < 20 * PROGRESS_MIN_WORK:
+        yield
+        return
+    from rich.console import Console
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    cols = (SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn())
+    with Progress(*cols, console=Console(stderr=True), transient=True) as prog:
+        prog.add_task(label, total=None)
+        yield
 
 
 def plot_sweep(summary: dict[str, Any], res: Any, tol: float, path: Path) -> None:

@@ -20,8 +20,9 @@ class FormationError(ValueError):
         self.reason = reason
 
 
-def check_graph(leaders: Mapping[str, str | None]) -> None:
-    """Raise FormationError for an unknown leader, a self-loop or a cycle."""
+def depths(leaders: Mapping[str, str | None]) -> dict[str, int]:
+    """Each robot's number of leaders up to its root; FormationError for an unknown leader, a self-loop or a
+    cycle.  Linear time: each robot is walked once."""
     for name, lead in leaders.items():
         if lead is None:
             continue
@@ -29,30 +30,37 @@ def check_graph(leaders: Mapping[str, str | None]) -> None:
             raise FormationError(name, f"unknown robot {lead!r}")
         if lead == name:
             raise FormationError(name, f"robot {name!r} cannot follow itself")
+    depth: dict[str, int] = {}
     for start in leaders:
-        seen = [start]
-        cur = leaders[start]
-        while cur is not None:
-            if cur in seen:
-                cycle = " -> ".join([*seen[seen.index(cur) :], cur])
+        if start in depth:
+            continue
+        path: list[str] = []
+        on_path: dict[str, int] = {}
+        cur: str | None = start
+        while cur is not None and cur not in depth:
+            if cur in on_path:
+                cycle = " -> ".join([*path[on_path[cur] :], cur])
                 raise FormationError(start, f"cycle in the formation: {cycle}")
-            seen.append(cur)
+            on_path[cur] = len(path)
+            path.append(cur)
             cur = leaders[cur]
+        d = -1 if cur is None else depth[cur]
+        for n in reversed(path):
+            d += 1
+            depth[n] = d
+    return depth
+
+
+def check_graph(leaders: Mapping[str, str | None]) -> None:
+    """Raise FormationError for an unknown leader, a self-loop or a cycle."""
+    depths(leaders)
 
 
 def order(leaders: Mapping[str, str | None]) -> list[str]:
     """Robots in leaders-first (topological) order, stable in the given order."""
-    check_graph(leaders)
-    depth: dict[str, int] = {}
-
-    def d(n: str) -> int:
-        if n not in depth:
-            lead = leaders[n]
-            depth[n] = 0 if lead is None else d(lead) + 1
-        return depth[n]
-
-    names = list(leaders)
-    return sorted(names, key=lambda n: (d(n), names.index(n)))
+    depth = depths(leaders)
+    index = {n: i for i, n in enumerate(leaders)}
+    return sorted(leaders, key=lambda n: (depth[n], index[n]))
 
 
 def children(leaders: Mapping[str, str | None]) -> dict[str, list[str]]:

@@ -8,6 +8,10 @@ field and the reason, so the CLI can print one line and exit 2.
 
 Numbers may be written as arithmetic on ``pi`` (``7*pi/4``, ``0.1*pi``), since
 the paper states its angles and rates that way.
+
+Every number is bounded to what a robot can mean (the ``MAX_*`` constants below, listed in the
+README): a file that is too large, nested too deep, or not a regular file is refused before
+it is parsed, and a duplicated key is an error.
 """
 
 from __future__ import annotations
@@ -15,20 +19,56 @@ from __future__ import annotations
 import ast
 import math
 import operator
+import os
+import re
+import stat
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from fleet import control, formation
+
+# --------------------------------------------------------------------------- bounds (README: Scenarios)
+
+MAX_FILE_BYTES = 1_000_000  # a scenario file [bytes], checked before it is read
+MAX_YAML_DEPTH = 32  # nesting of YAML mappings and lists
+MAX_INT_DIGITS = 20  # digits of a YAML integer
+MAX_EXPR_CHARS = 200  # length of a number written as arithmetic ('7*pi/4')
+MAX_EXPR_DEPTH = 20  # nesting of that arithmetic
+MAX_POSITION = 1e6  # |x|, |y|, distances, offsets, sweep ranges [m]
+MAX_SPEED = 100.0  # |v|, speed limits, l_rate, beta [m/s]
+MAX_TURN_RATE = 100.0  # |w|, turn-rate limits, phi_rate [rad/s]
+MAX_ANGLE = 1e4  # |theta|, |phi|, |e_theta| [rad]
+MAX_ACCEL = 1e4  # a_max [m/s^2], alpha_max [rad/s^2]
+MAX_GAIN = 1e4  # control gains
+MAX_DURATION = 1e5  # duration, segment durations, timeouts, delays [s]
+MIN_STEP = 1e-5  # step [s]
+MAX_STEPS = 10_000_000  # steps per run = duration / step
+MAX_ROBOTS = 1000  # robots per fleet
+MAX_CHAIN_DEPTH = 100  # followers between a robot and its root
+MAX_NAME = 64  # characters of a robot name
+MAX_OTHER = 1e6  # any other number
+# What `fleet sim` and `fleet compare` (one Python step per robot) take on in one run: robot-steps, and
+# robot-pair-steps when the safety filter is on (each filtered robot hears every other).
+MAX_ROBOT_STEPS = 100_000_000
+MAX_PAIR_STEPS = 1_000_000_000
+NAME_RE = r"^[A-Za-z][A-Za-z0-9_]*$"
+
+
+def _clip(text: str, n: int = 300) -> str:
+    """One line, at most ``n`` characters: a message never carries a 10 kB value or a newline."""
+    one = " ".join(str(text).splitlines())
+    return one if len(one) <= n else one[: n - 3] + "..."
 
 
 class ScenarioError(Exception):
     """A scenario that cannot be used: ``path:line: field: reason``."""
 
     def __init__(self, path: str, reason: str, loc: str = "", line: int | None = None) -> None:
+        path, reason, loc = _clip(path, 1000), _clip(reason), _clip(loc, 200)
         self.path, self.reason, self.loc, self.line = path, reason, loc, line
         where = f"{path}:{line}" if line is not None else path
         super().__init__(f"{where}: {loc}: {reason}" if loc else f"{where}: {reason}")
@@ -48,33 +88,75 @@ _OPS: dict[type[ast.AST], Callable[..., float]] = {
 _NAMES = {"pi": math.pi, "tau": math.tau}
 
 
-def _eval(node: ast.AST) -> float:
+def _eval(node: ast.AST, depth: int = 0) -> float:
+    if depth > MAX_EXPR_DEPTH:
+        raise ValueError(f"nested deeper than {MAX_EXPR_DEPTH} levels")
     if isinstance(node, ast.Expression):
-        return _eval(node.body)
+        return _eval(node.body, depth + 1)
     if isinstance(node, ast.Constant) and isinstance(node.value, int | float) and not isinstance(node.value, bool):
         return float(node.value)
     if isinstance(node, ast.Name) and node.id in _NAMES:
         return _NAMES[node.id]
     if isinstance(node, ast.BinOp) and type(node.op) in _OPS:
-        return _OPS[type(node.op)](_eval(node.left), _eval(node.right))
+        left, right = _eval(node.left, depth + 1), _eval(node.right, depth + 1)
+        if isinstance(node.op, ast.Pow) and left < 0 and not right.is_integer():
+            raise ValueError("a negative number to a fractional power")
+        return _OPS[type(node.op)](left, right)
     if isinstance(node, ast.UnaryOp) and type(node.op) in _OPS:
-        return _OPS[type(node.op)](_eval(node.operand))
+        return _OPS[type(node.op)](_eval(node.operand, depth + 1))
     raise ValueError("not a number or an arithmetic expression of numbers and pi")
 
 
 def _number(v: Any) -> Any:
-    """Accept numbers and strings like '7*pi/4'; leave everything else to pydantic's float check."""
+    """Accept numbers and strings like '7*pi/4'; refuse booleans; leave the rest to pydantic's float check."""
+    if isinstance(v, bool):
+        raise ValueError(f"want a number, got {str(v).lower()}")
     if isinstance(v, str):
+        if len(v) > MAX_EXPR_CHARS:
+            raise ValueError(f"a number written in more than {MAX_EXPR_CHARS} characters")
         try:
-            return _eval(ast.parse(v.strip(), mode="eval"))
-        except (SyntaxError, ValueError, ZeroDivisionError, OverflowError) as e:
-            raise ValueError(f"{v!r} is not a number ({e})") from None
+            x = _eval(ast.parse(v.strip(), mode="eval"))
+        except (SyntaxError, ValueError, ZeroDivisionError, OverflowError, TypeError, MemoryError, RecursionError) as e:
+            raise ValueError(f"{_clip(repr(v), 60)} is not a number ({_clip(str(e), 80)})") from None
+        if isinstance(x, complex) or not math.isfinite(x):
+            raise ValueError(f"{_clip(repr(v), 60)} is not a finite number")
+        return x
     return v
 
 
-Num = Annotated[float, BeforeValidator(_number)]
-PosNum = Annotated[float, BeforeValidator(_number), Field(gt=0)]
-NonNegNum = Annotated[float, BeforeValidator(_number), Field(ge=0)]
+_N = BeforeValidator(_number)
+Num = Annotated[float, _N, Field(ge=-MAX_OTHER, le=MAX_OTHER)]
+PosNum = Annotated[float, _N, Field(gt=0, le=MAX_OTHER)]
+NonNegNum = Annotated[float, _N, Field(ge=0, le=MAX_OTHER)]
+Position = Annotated[float, _N, Field(ge=-MAX_POSITION, le=MAX_POSITION)]
+Distance = Annotated[float, _N, Field(gt=0, le=MAX_POSITION)]
+Speed = Annotated[float, _N, Field(ge=-MAX_SPEED, le=MAX_SPEED)]
+PosSpeed = Annotated[float, _N, Field(gt=0, le=MAX_SPEED)]
+NonNegSpeed = Annotated[float, _N, Field(ge=0, le=MAX_SPEED)]
+TurnRate = Annotated[float, _N, Field(ge=-MAX_TURN_RATE, le=MAX_TURN_RATE)]
+PosTurnRate = Annotated[float, _N, Field(gt=0, le=MAX_TURN_RATE)]
+NonNegTurnRate = Annotated[float, _N, Field(ge=0, le=MAX_TURN_RATE)]
+Angle = Annotated[float, _N, Field(ge=-MAX_ANGLE, le=MAX_ANGLE)]
+PosAngle = Annotated[float, _N, Field(gt=0, le=MAX_ANGLE)]
+NonNegAngle = Annotated[float, _N, Field(ge=0, le=MAX_ANGLE)]
+Accel = Annotated[float, _N, Field(gt=0, le=MAX_ACCEL)]
+Gain = Annotated[float, _N, Field(gt=0, le=MAX_GAIN)]
+Duration = Annotated[float, _N, Field(gt=0, le=MAX_DURATION)]
+NonNegDuration = Annotated[float, _N, Field(ge=0, le=MAX_DURATION)]
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1, strict=True)]
+
+
+def _robot_name(v: str) -> str:
+    if len(v) > MAX_NAME:
+        raise ValueError(f"a robot name has at most {MAX_NAME} characters, got {len(v)}")
+    if not re.fullmatch(NAME_RE, v):
+        raise ValueError(
+            f"robot name {_clip(repr(v), 70)}: want a letter, then letters, digits or '_' ([A-Za-z][A-Za-z0-9_]*)"
+        )
+    return v
+
+
+RobotName = Annotated[str, AfterValidator(_robot_name)]
 
 
 class _Strict(BaseModel):
@@ -87,9 +169,9 @@ class _Strict(BaseModel):
 class GainsCfg(_Strict):
     """Gains of (30), (33), (35) [1/s]; the paper's k1 = 10, k2 = 3.9, k3 = 1.5."""
 
-    k1: PosNum = Field(10.0, description="heading gain of (30)/(36) [1/s]")
-    k2: PosNum = Field(3.9, description="gain of alpha (35); must exceed k3")
-    k3: PosNum = Field(1.5, description="speed gain of (33)")
+    k1: Gain = Field(10.0, description="heading gain of (30)/(36) [1/s]")
+    k2: Gain = Field(3.9, description="gain of alpha (35); must exceed k3")
+    k3: Gain = Field(1.5, description="speed gain of (33)")
 
     @model_validator(mode="after")
     def _k2_gt_k3(self) -> GainsCfg:
@@ -104,14 +186,14 @@ class BetaConstantCfg(_Strict):
     """beta of (33) as a constant [m/s]."""
 
     kind: Literal["constant"] = "constant"
-    value: Num = Field(0.0, description="beta [m/s]")
+    value: Speed = Field(0.0, description="beta [m/s]")
 
 
 class BetaEq42Cfg(_Strict):
     """beta from eq. (42) with its eps rule (eps used only when the denominator is exactly 0)."""
 
     kind: Literal["eq42"]
-    eps: PosNum = Field(1.0, description="eps of (42) when e_x cos e_th + e_y sin e_th == 0")
+    eps: PosSpeed = Field(1.0, description="eps of (42) when e_x cos e_th + e_y sin e_th == 0")
 
 
 class BetaF1Cfg(_Strict):
@@ -127,7 +209,7 @@ class SignCfg(_Strict):
     """sign() of (36): ``exact`` (the paper) or ``tanh`` with a width [rad]."""
 
     kind: Literal["exact", "tanh"] = "exact"
-    width: PosNum | None = Field(None, description="tanh width [rad]; required for kind: tanh")
+    width: PosAngle | None = Field(None, description="tanh width [rad]; required for kind: tanh")
 
     @model_validator(mode="after")
     def _width(self) -> SignCfg:
@@ -141,11 +223,11 @@ class SignCfg(_Strict):
 class LimitsCfg(_Strict):
     """Actuator limits, applied after the law; omit a field for no limit."""
 
-    v_max: PosNum | None = Field(None, description="|v| limit [m/s]")
-    w_max: PosNum | None = Field(None, description="|w| limit [rad/s]")
-    v_min: Num | None = Field(None, description="lowest speed [m/s]; default -v_max (reverse allowed)")
-    a_max: PosNum | None = Field(None, description="|dv/dt| limit [m/s^2]")
-    alpha_max: PosNum | None = Field(None, description="|dw/dt| limit [rad/s^2]")
+    v_max: PosSpeed | None = Field(None, description="|v| limit [m/s]")
+    w_max: PosTurnRate | None = Field(None, description="|w| limit [rad/s]")
+    v_min: Speed | None = Field(None, description="lowest speed [m/s]; default -v_max (reverse allowed)")
+    a_max: Accel | None = Field(None, description="|dv/dt| limit [m/s^2]")
+    alpha_max: Accel | None = Field(None, description="|dw/dt| limit [rad/s^2]")
 
     @model_validator(mode="after")
     def _vmin(self) -> LimitsCfg:
@@ -157,21 +239,21 @@ class LimitsCfg(_Strict):
 class VirtualTrackingCfg(_Strict):
     """Gains of ``virtual_tracking``: Kanayama et al. (1990) applied to the follower's slot."""
 
-    kx: PosNum = Field(2.0, description="along-track gain K_x [1/s]")
-    ky: PosNum = Field(10.0, description="cross-track gain K_y [1/m^2]")
-    kth: PosNum = Field(6.0, description="heading gain K_theta [1/m]")
-    v_stop: PosNum = Field(1e-3, description="slot speed [m/s] below which the slot counts as standing still")
+    kx: Gain = Field(2.0, description="along-track gain K_x [1/s]")
+    ky: Gain = Field(10.0, description="cross-track gain K_y [1/m^2]")
+    kth: Gain = Field(6.0, description="heading gain K_theta [1/m]")
+    v_stop: PosSpeed = Field(1e-3, description="slot speed [m/s] below which the slot counts as standing still")
 
 
 class DesaiCfg(_Strict):
     """Gains of ``desai_lpsi``: the l-psi controller of Desai, Ostrowski and Kumar."""
 
-    k_l: PosNum = Field(1.0, description="separation gain [1/s]")
-    k_psi: PosNum = Field(1.0, description="bearing gain [1/s]")
-    d: PosNum = Field(0.2, description="off-axle distance of the controlled point [m]")
-    l_min: PosNum = Field(1e-3, description="separation [m] below which the bearing is undefined (guarded)")
+    k_l: Gain = Field(1.0, description="separation gain [1/s]")
+    k_psi: Gain = Field(1.0, description="bearing gain [1/s]")
+    d: Distance = Field(0.2, description="off-axle distance of the controlled point [m]")
+    l_min: Distance = Field(1e-3, description="separation [m] below which the bearing is undefined (guarded)")
     cos_min: PosNum = Field(1e-3, description="|cos gamma| below which the published formulas are singular")
-    v_stop: PosNum = Field(1e-3, description="slot speed [m/s] below which the slot counts as standing still")
+    v_stop: PosSpeed = Field(1e-3, description="slot speed [m/s] below which the slot counts as standing still")
 
 
 LAW_NAMES = control.LAW_NAMES  # the registry is control.LAWS
@@ -201,48 +283,48 @@ class OffsetCfg(_Strict):
     """Desired offset (3)-(6): l^d = l + l_rate t [m], phi^d = phi + phi_rate t [rad; CCW from leader heading]."""
 
     kind: Literal["constant_rate"] = "constant_rate"
-    l: PosNum = Field(description="desired distance l^d at t = 0 [m]")
-    phi: Num = Field(0.0, description="desired angle phi^d at t = 0 [rad]")
-    l_rate: Num = Field(0.0, description="dl^d/dt [m/s]")
-    phi_rate: Num = Field(0.0, description="dphi^d/dt [rad/s]")
+    l: Distance = Field(description="desired distance l^d at t = 0 [m]")
+    phi: Angle = Field(0.0, description="desired angle phi^d at t = 0 [rad]")
+    l_rate: Speed = Field(0.0, description="dl^d/dt [m/s]")
+    phi_rate: TurnRate = Field(0.0, description="dphi^d/dt [rad/s]")
 
 
 class PoseCfg(_Strict):
     """A world pose: x, y [m; ENU], theta [rad; CCW from east]."""
 
-    x: Num = 0.0
-    y: Num = 0.0
-    theta: Num = 0.0
+    x: Position = 0.0
+    y: Position = 0.0
+    theta: Angle = 0.0
 
 
 class RelativeCfg(_Strict):
     """A follower's start relative to its leader's start: lx, ly [m; leader body frame], e_theta [rad]."""
 
-    lx: Num
-    ly: Num
-    e_theta: Num = 0.0
+    lx: Position
+    ly: Position
+    e_theta: Angle = 0.0
 
 
 class ConstantMotionCfg(_Strict):
     """Leader drives constant (v [m/s], w [rad/s])."""
 
     kind: Literal["constant"]
-    v: Num
-    w: Num = 0.0
+    v: Speed
+    w: TurnRate = 0.0
 
 
 class SegmentCfg(_Strict):
-    duration: PosNum = Field(description="[s]")
-    v: Num = Field(0.0, description="[m/s]")
-    w: Num = Field(0.0, description="[rad/s]")
+    duration: Duration = Field(description="[s]")
+    v: Speed = Field(0.0, description="[m/s]")
+    w: TurnRate = Field(0.0, description="[rad/s]")
 
 
 class SegmentsMotionCfg(_Strict):
     """Leader drives timed segments (a square, an S-curve); stops after the last unless ``repeat``."""
 
     kind: Literal["segments"]
-    segments: list[SegmentCfg] = Field(min_length=1)
-    repeat: bool = False
+    segments: list[SegmentCfg] = Field(min_length=1, max_length=10_000)
+    repeat: bool = Field(False, strict=True)
 
 
 MotionCfg = Annotated[ConstantMotionCfg | SegmentsMotionCfg, Field(discriminator="kind")]
@@ -281,7 +363,9 @@ class GeodeticCfg(_Strict):
 
     lat: Annotated[float, BeforeValidator(_number), Field(ge=-90.0, le=90.0)] = Field(description="latitude [deg]")
     lon: Annotated[float, BeforeValidator(_number), Field(ge=-180.0, le=180.0)] = Field(description="longitude [deg]")
-    alt: Num = Field(0.0, description="altitude [m; same datum as the rovers' GLOBAL_POSITION_INT.alt, MSL]")
+    alt: Annotated[float, _N, Field(ge=-1e5, le=1e5)] = Field(
+        0.0, description="altitude [m; same datum as the rovers' GLOBAL_POSITION_INT.alt, MSL]"
+    )
 
 
 class MavlinkLinkCfg(_Strict):
@@ -289,14 +373,18 @@ class MavlinkLinkCfg(_Strict):
     defaults; a robot's own ``mavlink:`` section overrides the fields it sets."""
 
     url: MavlinkUrl | None = Field(None, description="pymavlink URL: tcp:HOST:PORT, udpin:HOST:PORT, /dev/ttyUSB0")
-    baud: int = Field(115200, gt=0, description="serial links only [bit/s]")
+    baud: int = Field(115200, gt=0, le=100_000_000, strict=True, description="serial links only [bit/s]")
     source_system: int = Field(
-        245, ge=1, le=254, description="the bridge's own MAVLink system id (not 255, the usual GCS id)"
+        245, ge=1, le=254, strict=True, description="the bridge's own MAVLink system id (not 255, the usual GCS id)"
     )
-    signing_key_file: str | None = Field(None, description="MAVLink 2 signing key file (64 hex digits or a passphrase)")
-    signing_key_env: str | None = Field(None, description="environment variable holding the signing key")
-    connect_timeout: PosNum = Field(60.0, description="give up when no autopilot heartbeat comes within this [s]")
-    arm_timeout: PosNum = Field(
+    signing_key_file: str | None = Field(
+        None, max_length=4096, description="MAVLink 2 signing key file (64 hex digits or a passphrase)"
+    )
+    signing_key_env: str | None = Field(
+        None, max_length=256, description="environment variable holding the signing key"
+    )
+    connect_timeout: Duration = Field(60.0, description="give up when no autopilot heartbeat comes within this [s]")
+    arm_timeout: Duration = Field(
         90.0, description="give up arming after this [s]; SITL accepts arming ~40-45 s after start (EKF on GPS)"
     )
     stream_rate_hz: Annotated[float, BeforeValidator(_number), Field(ge=20.0, le=100.0)] = Field(
@@ -305,8 +393,8 @@ class MavlinkLinkCfg(_Strict):
     send_rate_hz: Annotated[float, BeforeValidator(_number), Field(ge=10.0, le=100.0)] = Field(
         20.0, description="velocity targets are re-sent at least this often [Hz] (Rover stops 3 s after the last one)"
     )
-    wp_speed: PosNum = Field(2.0, description="the rover's WP_SPEED [m/s]: it clips GUIDED speed targets to this")
-    turn_rate_max: PosNum = Field(
+    wp_speed: PosSpeed = Field(2.0, description="the rover's WP_SPEED [m/s]: it clips GUIDED speed targets to this")
+    turn_rate_max: Annotated[float, _N, Field(gt=0, le=36000.0)] = Field(
         120.0, description="the rover's ATC_STR_RAT_MAX [deg/s]: its turn-rate limit (Rover default 120)"
     )
 
@@ -323,18 +411,18 @@ class SafetyCfg(_Strict):
     """The safety filter (``fleet.safety``, docs/safety.md): every follower keeps ``min_distance`` from
     every robot it knows of.  On by default; the paper's cases turn it off to reproduce the paper."""
 
-    enabled: bool = Field(True, description="run the safety filter after every follower's law")
-    min_distance: PosNum = Field(0.5, description="safety distance between robot centres [m]")
-    sensing_radius: PosNum = Field(5.0, description="robots farther than this are not considered [m]")
+    enabled: bool = Field(True, strict=True, description="run the safety filter after every follower's law")
+    min_distance: Distance = Field(0.5, description="safety distance between robot centres [m]")
+    sensing_radius: Distance = Field(5.0, description="robots farther than this are not considered [m]")
     gain: PosNum = Field(
         2.0, le=1000.0, description="barrier gain gamma [1/s]: a gap to min_distance closes at most at gamma * gap"
     )
-    stale_horizon: PosNum = Field(
+    stale_horizon: Duration = Field(
         3.0,
         description="how long a robot not heard from may keep moving [s] (ArduPilot Rover's GUIDED timeout is "
         "3 s): its last pose grows by growth_speed for that long, then stays that size",
     )
-    growth_speed: PosNum | None = Field(
+    growth_speed: PosSpeed | None = Field(
         None,
         description="how fast a robot not heard from for fleet.stale_after may have moved [m/s]; default: the "
         "fastest speed any robot of the scenario may drive (its v_max or its motion), at least 0.1",
@@ -344,8 +432,11 @@ class SafetyCfg(_Strict):
 class RobotCfg(_Strict):
     """One robot: a root (with ``motion``) or a follower (with ``leader`` and ``offset``)."""
 
-    name: str = Field(pattern=r"^[A-Za-z0-9_-]+$", description="robot name; used in Zenoh keys and topics")
-    leader: str | None = Field(None, description="name of the robot this one follows")
+    name: RobotName = Field(
+        description="robot name: a letter, then letters, digits or _, at most 64; used in Zenoh keys, topics, "
+        "file names and command lines"
+    )
+    leader: RobotName | None = Field(None, description="name of the robot this one follows")
     offset: OffsetCfg | None = None
     initial: PoseCfg | None = Field(None, description="start pose in the world frame")
     initial_relative: RelativeCfg | None = Field(None, description="start relative to the leader's start")
@@ -384,16 +475,17 @@ class FleetCfg(_Strict):
     namespace: str = Field(
         "fleet",
         pattern=r"^[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*$",
+        max_length=200,
         description="first chunk(s) of every Zenoh key, so two fleets can share one network",
     )
     control_rate_hz: PosNum = Field(50.0, le=2000.0, description="follower and leader control rate [Hz]")
     robot_rate_hz: PosNum = Field(50.0, le=2000.0, description="sim_robot integration and pose publish rate [Hz]")
-    stale_after: PosNum = Field(
+    stale_after: Duration = Field(
         0.5, description="a follower stops when its leader's (or its own) pose is older than this [s]"
     )
-    cmd_timeout: PosNum = Field(0.5, description="a sim_robot stops when its last cmd_vel is older than this [s]")
+    cmd_timeout: Duration = Field(0.5, description="a sim_robot stops when its last cmd_vel is older than this [s]")
     latency_compensation: bool = Field(
-        True, description="extrapolate poses to the control instant from their timestamp, v and w"
+        True, strict=True, description="extrapolate poses to the control instant from their timestamp, v and w"
     )
     status_rate_hz: PosNum = Field(5.0, le=100.0, description="status messages per second [Hz]")
 
@@ -407,15 +499,17 @@ class MeasurementCfg(_Strict):
     Gaussian noise.  Seeded, so a run is deterministic.
     """
 
-    pos_std: NonNegNum = Field(0.0, description="position noise, standard deviation [m]")
-    theta_std: NonNegNum = Field(0.0, description="heading noise, standard deviation [rad]")
-    v_std: NonNegNum = Field(0.0, description="noise on the leader's reported speed [m/s]")
-    w_std: NonNegNum = Field(0.0, description="noise on the leader's reported turn rate [rad/s]")
-    delay: NonNegNum = Field(0.0, description="transport delay of every pose message [s]")
+    pos_std: Annotated[float, _N, Field(ge=0, le=MAX_POSITION)] = Field(
+        0.0, description="position noise, standard deviation [m]"
+    )
+    theta_std: NonNegAngle = Field(0.0, description="heading noise, standard deviation [rad]")
+    v_std: NonNegSpeed = Field(0.0, description="noise on the leader's reported speed [m/s]")
+    w_std: NonNegTurnRate = Field(0.0, description="noise on the leader's reported turn rate [rad/s]")
+    delay: NonNegDuration = Field(0.0, description="transport delay of every pose message [s]")
     drop: Annotated[float, BeforeValidator(_number), Field(ge=0.0, lt=1.0)] = Field(
         0.0, description="probability that a pose message is lost"
     )
-    seed: int = Field(0, description="seed of the measurement noise and drops")
+    seed: Seed = Field(0, description="seed of the measurement noise and drops")
 
     @property
     def active(self) -> bool:
@@ -425,11 +519,11 @@ class MeasurementCfg(_Strict):
 class SweepCfg(_Strict):
     """Random initial conditions for ``fleet sweep``: each follower's start relative to its leader's start."""
 
-    lx: tuple[Num, Num] = Field((-3.0, 3.0), description="range of l_x at t = 0 [m; leader frame]")
-    ly: tuple[Num, Num] = Field((-3.0, 3.0), description="range of l_y at t = 0 [m; leader frame]")
-    e_theta: tuple[Num, Num] = Field((-math.pi, math.pi), description="range of e_theta at t = 0 [rad]")
-    seed: int = Field(0, description="seed of the initial conditions")
-    tol: PosNum = Field(0.05, description="a sample converges when its tail error is under tol [m]")
+    lx: tuple[Position, Position] = Field((-3.0, 3.0), description="range of l_x at t = 0 [m; leader frame]")
+    ly: tuple[Position, Position] = Field((-3.0, 3.0), description="range of l_y at t = 0 [m; leader frame]")
+    e_theta: tuple[Angle, Angle] = Field((-math.pi, math.pi), description="range of e_theta at t = 0 [rad]")
+    seed: Seed = Field(0, description="seed of the initial conditions")
+    tol: Distance = Field(0.05, description="a sample converges when its tail error is under tol [m]")
 
     @model_validator(mode="after")
     def _ranges(self) -> SweepCfg:
@@ -443,15 +537,19 @@ class SweepCfg(_Strict):
 class Scenario(_Strict):
     """A whole scenario file."""
 
-    name: str = Field("scenario", description="short name, used in reports")
-    description: str = ""
-    step: PosNum = Field(0.001, description="simulation and control step [s]")
-    duration: PosNum = Field(60.0, description="run length [s]")
-    record_every: int = Field(1, ge=1, description="record every n-th step (1 = every control step)")
+    name: str = Field("scenario", max_length=200, description="short name, used in reports")
+    description: str = Field("", max_length=100_000)
+    step: Annotated[float, _N, Field(ge=MIN_STEP, le=MAX_DURATION)] = Field(
+        0.001, description="simulation and control step [s]"
+    )
+    duration: Duration = Field(60.0, description="run length [s]")
+    record_every: int = Field(
+        1, ge=1, le=MAX_STEPS, strict=True, description="record every n-th step (1 = every control step)"
+    )
     control: ControlCfg = ControlCfg()
     safety: SafetyCfg = SafetyCfg()
     fleet: FleetCfg = FleetCfg()
-    robots: list[RobotCfg] = Field(min_length=1)
+    robots: list[RobotCfg] = Field(min_length=1, max_length=MAX_ROBOTS)
     measurement: MeasurementCfg | None = Field(None, description="noise, delay, drops on what followers see")
     backend: Backend = Field("sim", description="default backend of robots that do not name one")
     mavlink: MavlinkCfg | None = Field(None, description="the geodetic origin and defaults of mavlink robots")
@@ -563,25 +661,88 @@ def _reason(err: dict[str, Any]) -> str:
     return msg
 
 
+class _Loader(yaml.SafeLoader):
+    """yaml's SafeLoader with limits: nesting depth, integer digits, no aliases, and duplicate keys an error."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            raise yaml.MarkedYAMLError(
+                problem="aliases (*name) are not supported; write the value out",
+                problem_mark=self.peek_event().start_mark,
+            )
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise yaml.MarkedYAMLError(
+                    problem=f"nested deeper than {MAX_YAML_DEPTH} levels", problem_mark=self.peek_event().start_mark
+                )
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        if isinstance(node, yaml.MappingNode):
+            first: dict[Any, int] = {}
+            for k, _ in node.value:
+                if isinstance(k, yaml.ScalarNode):
+                    key = (k.tag, k.value)
+                    if key in first:
+                        raise yaml.MarkedYAMLError(
+                            problem=f"duplicate key {_clip(repr(k.value), 70)} (first on line {first[key]})",
+                            problem_mark=k.start_mark,
+                        )
+                    first[key] = k.start_mark.line + 1
+        return super().construct_mapping(node, deep)
+
+    def construct_bounded_int(self, node: Any) -> Any:
+        text = str(node.value)
+        if sum(c.isdigit() for c in text) > MAX_INT_DIGITS:
+            raise yaml.MarkedYAMLError(
+                problem=f"an integer with more than {MAX_INT_DIGITS} digits", problem_mark=node.start_mark
+            )
+        return self.construct_yaml_int(node)
+
+
+_Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_bounded_int)
+
+
+def _yaml(text: str) -> tuple[yaml.Node | None, Any]:
+    """The document's node tree (for line numbers) and its data."""
+    loader = _Loader(text)
+    try:
+        root = loader.get_single_node()
+        data = loader.construct_document(root) if root is not None else None
+    finally:
+        loader.dispose()
+    return root, data
+
+
 def parse(text: str, path: str = "<scenario>") -> Scenario:
     """Validate YAML text; raise ScenarioError naming ``path``, the line, the field and the reason."""
+    if len(text) > MAX_FILE_BYTES:
+        raise ScenarioError(path, f"{len(text)} characters: a scenario may be at most {MAX_FILE_BYTES} bytes")
     if not text.strip():
         raise ScenarioError(path, "the file is empty; a scenario is a YAML mapping with at least 'robots'")
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        root, data = _yaml(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = mark.line + 1 if mark is not None else None
         problem = getattr(e, "problem", None) or str(e).splitlines()[0]
         raise ScenarioError(path, f"not valid YAML: {problem}", line=line) from None
+    except (ValueError, RecursionError, MemoryError) as e:  # a value yaml's constructors cannot make
+        raise ScenarioError(path, f"not valid YAML: {type(e).__name__}: {e}") from None
     if not isinstance(data, dict):
         kind = "empty" if data is None else type(data).__name__
         raise ScenarioError(path, f"the document is {kind}, want a mapping (robots:, control:, ...)", line=1)
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as e:
-        err = e.errors()[0]
+        err = e.errors(include_url=False, include_input=False)[0]
         loc = tuple(err["loc"])
         raise ScenarioError(path, _reason(dict(err)), *_locate(root, loc)) from None
 
@@ -594,15 +755,28 @@ def parse(text: str, path: str = "<scenario>") -> Scenario:
             raise fail(("robots", i, "name"), f"duplicate robot name {r.name!r} (first at robots.{seen[r.name]})")
         seen[r.name] = i
     try:
-        formation.check_graph(sc.leaders)
+        depth = formation.depths(sc.leaders)
     except formation.FormationError as e:
         raise fail(("robots", seen[e.robot], "leader"), e.reason) from None
+    deepest = max(depth, key=depth.__getitem__)
+    if depth[deepest] > MAX_CHAIN_DEPTH:
+        raise fail(
+            ("robots", seen[deepest], "leader"),
+            f"robot {deepest!r} is {depth[deepest]} followers down from its root; a chain may be at most "
+            f"{MAX_CHAIN_DEPTH} deep",
+        )
     for i, r in enumerate(sc.robots):
         if r.offset is not None and r.offset.l + min(r.offset.l_rate, 0.0) * sc.duration <= 0.0:
             raise fail(
                 ("robots", i, "offset", "l_rate"),
                 f"l^d reaches 0 before the run ends (t = {r.offset.l / -r.offset.l_rate:g} s)",
             )
+    if sc.step > sc.duration:
+        raise fail(("step",), f"step {sc.step:g} s is longer than the duration {sc.duration:g} s")
+    try:
+        check_steps(sc.step, sc.duration)
+    except ValueError as e:
+        raise fail(("duration",) if "duration" in sc.model_fields_set else ("step",), str(e)) from None
     if sc.record_every * sc.step > sc.duration:
         raise fail(("record_every",), "records less than once per run")
     _check_mavlink(sc, fail)
@@ -672,17 +846,81 @@ def _check_mavlink(sc: Scenario, fail: Any) -> None:
                 )
 
 
+def check_steps(step: float, duration: float) -> int:
+    """The number of steps of a run; ValueError when it is more than MAX_STEPS or not finite."""
+    if not (math.isfinite(step) and math.isfinite(duration)) or step <= 0 or duration <= 0:
+        raise ValueError(f"want a finite step and duration > 0, got step {step:g} s, duration {duration:g} s")
+    n = duration / step
+    if n > MAX_STEPS:
+        raise ValueError(
+            f"duration / step = {duration:g} / {step:g} = {n:.3g} steps; a run may have at most {MAX_STEPS:.0e}"
+        )
+    return round(n)
+
+
+def check_duration(sc: Scenario, path: str, duration: float | None, flag: str = "--duration") -> float:
+    """A run length given on the command line (or the scenario's): finite, in (0, MAX_DURATION], steps bounded."""
+    if duration is None:
+        return sc.duration
+    if not (math.isfinite(duration) and 0 < duration <= MAX_DURATION):
+        raise ScenarioError(path, f"want a finite number of seconds in (0, {MAX_DURATION:g}], got {duration}", flag)
+    try:
+        check_steps(sc.step, duration)
+    except ValueError as e:
+        raise ScenarioError(path, str(e), flag) from None
+    return duration
+
+
+def check_sim_work(sc: Scenario, path: str, duration: float | None = None) -> None:
+    """Refuse a run the in-process simulator would take hours on (robot-steps and, with safety, pair-steps)."""
+    steps = check_steps(sc.step, sc.duration if duration is None else duration)
+    n = len(sc.robots)
+    if n * steps > MAX_ROBOT_STEPS:
+        raise ScenarioError(
+            path,
+            f"{n} robots x {steps} steps = {n * steps:.3g} robot-steps; `fleet sim` takes at most "
+            f"{MAX_ROBOT_STEPS:.0e} (a longer step or a shorter duration)",
+            "robots",
+        )
+    if any(sc.safety_of(r.name).enabled for r in sc.robots) and n * n * steps > MAX_PAIR_STEPS:
+        raise ScenarioError(
+            path,
+            f"{n} robots with the safety filter (each hears every other) x {steps} steps = {n * n * steps:.3g} "
+            f"pair-steps; `fleet sim` takes at most {MAX_PAIR_STEPS:.0e} (fewer robots, a longer step, a shorter "
+            "duration, or safety.enabled: false)",
+            "robots",
+        )
+
+
 def load(path: str | Path) -> Scenario:
-    """Read and validate a scenario file (see ``parse``)."""
+    """Read and validate a scenario file (see ``parse``): a regular file of at most MAX_FILE_BYTES."""
     p = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        # O_NONBLOCK: opening a FIFO does not wait for a writer; fstat then refuses it.
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except FileNotFoundError:
         raise ScenarioError(p, "no such file") from None
     except IsADirectoryError:
         raise ScenarioError(p, "is a directory, want a YAML file") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(p, "not a text file (not UTF-8)") from None
     except OSError as e:
         raise ScenarioError(p, f"cannot read: {e.strerror}") from None
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(f.fileno())
+        if stat.S_ISDIR(st.st_mode):
+            raise ScenarioError(p, "is a directory, want a YAML file")
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device or socket"
+            raise ScenarioError(p, f"is {kind}, not a regular file; want a YAML file")
+        if st.st_size > MAX_FILE_BYTES:
+            raise ScenarioError(p, f"{st.st_size} bytes: a scenario file may be at most {MAX_FILE_BYTES} bytes")
+        try:
+            raw = f.read(MAX_FILE_BYTES + 1)
+        except OSError as e:
+            raise ScenarioError(p, f"cannot read: {e.strerror}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(p, f"more than {MAX_FILE_BYTES} bytes: a scenario file may be at most that")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioError(p, "not a text file (not UTF-8)") from None
     return parse(text, p)

@@ -25,6 +25,7 @@ does I/O; records go to a ``Sink``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -123,8 +124,17 @@ class Simulator:
             )
 
     def run(
-        self, duration: float | None = None, sink: Sink | None = None, record_every: int | None = None
+        self,
+        duration: float | None = None,
+        sink: Sink | None = None,
+        record_every: int | None = None,
+        progress: Callable[[int, int], None] | None = None,
+        progress_every: int = 1000,
     ) -> SimResult:
+        """Simulate ``duration`` [s] (default: the scenario's); records go to ``sink``.
+
+        ``progress(k, n)``, if given, is called every ``progress_every`` steps and once at the end
+        (k = n), so a caller can show how far the run is; the simulator itself does no I/O."""
         dur = self.sc.duration if duration is None else duration
         every = self.sc.record_every if record_every is None else record_every
         end_step = getattr(sink, "end_step", None)
@@ -144,8 +154,14 @@ class Simulator:
         hear_all = any((r.root or r.core).safe is not None for r in robots)  # type: ignore[union-attr]
         heard = {r.lead.name for r in robots if r.lead is not None}
         summs = [summ.get(r.name) for r in robots]
+        every_p = max(1, progress_every)
+        next_p = 0 if progress is not None else n + 1
         for k in range(n + 1):
             t = k * dt
+            if k == next_p:
+                assert progress is not None
+                progress(k, n)
+                next_p += every_p
             recording = sink is not None and k % every == 0
             if hear_all or meas is not None:
                 for r in robots:
@@ -210,4 +226,6 @@ class Simulator:
             if k < n:
                 for r in robots:
                     r.x, r.y, r.theta = unicycle_step(r.x, r.y, r.theta, r.v, r.w, dt)
+        if progress is not None:
+            progress(n, n)
         return res

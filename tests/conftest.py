@@ -55,6 +55,7 @@ FILE_TIERS = {
     "test_record_memory.py": "unit",
     "test_report.py": "unit",
     "test_scenario_errors.py": "unit",  # (mixed) the CLI tests take fleet_cmd
+    "test_scenario_fuzz.py": "unit",  # (mixed) the process test takes fleet_cmd
     "test_safety.py": "unit",
     "test_safety_fleet.py": "system",
     "test_schedule.py": "unit",
