@@ -364,3 +364,175 @@ def _plot_all(rec: Recording, out: Path, title: str, plt) -> Path:
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return p
+
+
+# --------------------------------------------------------------------------- what the recording lost
+
+WARN_LOST_FRAC = 0.01  # warn when a robot's streams lost more than this share of their messages
+DEFAULT_STALE_S = 0.5  # the hole threshold when the recording does not say its fleet.stale_after
+
+
+@dataclass
+class StreamLoss:
+    """One robot's recorded streams: messages ``lost`` (missing ``seq`` numbers, pose and formation) of
+    ``expected`` (received + lost), and the longest stretch without a pose, ``hole_s`` [s], from ``hole_t``
+    [s since the run's start]."""
+
+    robot: str
+    lost: int
+    expected: int
+    hole_s: float
+    hole_t: float | None
+    no_seq: int = 0  # messages without a seq number (gaps among them cannot be counted)
+
+
+def _gaps(seqs: list[int | None]) -> int:
+    lost, last = 0, None
+    for s in seqs:
+        if s is None:
+            continue
+        if last is not None and s > last:
+            lost += s - last - 1
+        last = s
+    return lost
+
+
+def stream_losses(rec: Recording) -> list[StreamLoss]:
+    """Per robot, what its recorded streams lost: the recorder's own figures when the file has them (a
+    finished `fleet up` recording), else recomputed from the messages' ``seq`` and the poses' ``t``."""
+    stats = rec.recorder
+    out: dict[str, StreamLoss] = {}
+    robots = stats.get("robots") if isinstance(stats.get("robots"), dict) else None
+    chans = stats.get("channels") if isinstance(stats.get("channels"), dict) else None
+    if robots is not None and chans is not None:
+        for name, r in robots.items():
+            if isinstance(r, dict):
+                hole = r.get("longest_hole_s")
+                t = r.get("hole_from_t")
+                out[name] = StreamLoss(
+                    name,
+                    0,
+                    0,
+                    float(hole) if isinstance(hole, int | float) else math.nan,
+                    float(t) if isinstance(t, int | float) else None,
+                )
+        for topic, c in chans.items():
+            parts = topic.strip("/").split("/")
+            if len(parts) < 2 or not isinstance(c, dict) or parts[-2] not in out:
+                continue
+            lost, got, bare = c.get("lost", 0), c.get("received", 0), c.get("no_seq", 0)
+            if isinstance(lost, int) and isinstance(got, int) and isinstance(bare, int):
+                out[parts[-2]].lost += lost
+                out[parts[-2]].expected += lost + got
+                out[parts[-2]].no_seq += bare
+        return list(out.values())
+    names = sorted(set(rec.poses) | set(rec.formations))
+    for name in names:
+        lost = sum(_gaps(rec.seqs.get((name, k), [])) for k in ("pose", "formation"))
+        got = len(rec.seqs.get((name, "pose"), [])) + len(rec.seqs.get((name, "formation"), []))
+        hole, at = 0.0, None
+        p = rec.poses.get(name)
+        if p is not None and p["t"].size > 1:
+            t = p["t"][p["t"] >= 0.0] if rec.metadata.get("source") == "fleet up" else p["t"]
+            if t.size > 1:
+                d = np.diff(t)
+                k = int(np.argmax(d))
+                hole, at = float(d[k]), float(t[k])
+        bare = sum(rec.seqs.get((name, k), []).count(None) for k in ("pose", "formation"))
+        out[name] = StreamLoss(name, lost, lost + got, hole, at, bare)
+    return list(out.values())
+
+
+def stale_after(rec: Recording) -> float:
+    """The run's ``fleet.stale_after`` [s] as the recording says it (the hole threshold)."""
+    v = rec.recorder.get("stale_after_s")
+    if isinstance(v, int | float) and v > 0:
+        return float(v)
+    try:
+        import yaml
+
+        sc = yaml.safe_load(rec.metadata.get("scenario_yaml", "")) or {}
+        v = sc.get("fleet", {}).get("stale_after")
+        if isinstance(v, int | float) and not isinstance(v, bool) and v > 0:
+            return float(v)
+    except Exception:  # a scenario text we cannot read: the default
+        pass
+    return DEFAULT_STALE_S
+
+
+def long_holes(rec: Recording, limit: float | None = None) -> list[StreamLoss]:
+    """The robots whose recorded pose stream has a hole longer than ``limit`` (default: ``stale_after``)."""
+    limit = stale_after(rec) if limit is None else limit
+    return [s for s in stream_losses(rec) if not s.hole_s <= limit]
+
+
+def loss_lines(rec: Recording, name: str = "") -> list[str]:
+    """`fleet report`'s and `fleet up`'s lines on lost data: per robot, lost messages and the longest hole,
+    then a warning per robot above the thresholds (a share ``WARN_LOST_FRAC`` lost, a hole > stale_after)."""
+    if rec.metadata.get("source") != "fleet up" and not rec.recorder:
+        return []  # a simulated run: nothing travelled, nothing was lost
+    limit = stale_after(rec)
+    lines, warn = [], []
+    rej = rec.recorder.get("rejected_total")
+    for s in sorted(stream_losses(rec), key=lambda s: s.robot):
+        at = "" if s.hole_t is None else f" from t = {s.hole_t:.2f} s"
+        lost = f"lost {s.lost} of {s.expected} messages"
+        if s.no_seq:
+            lost += f" ({s.no_seq} without a seq number: gaps among them not counted)"
+        lines.append(f"  {s.robot}: {lost}; longest hole {s.hole_s:.3f} s{at}")
+        if s.expected and s.lost > WARN_LOST_FRAC * s.expected:
+            warn.append(f"warning: {s.robot}: {s.lost} of {s.expected} messages lost ({s.lost / s.expected:.1%})")
+        if not s.hole_s <= limit:
+            warn.append(f"warning: {s.robot}: no pose recorded for {s.hole_s:.2f} s{at} (> stale_after {limit:g} s)")
+    head = f"recorded streams{' of ' + name if name else ''}:"
+    if isinstance(rej, int) and rej:
+        head += f" {rej} messages rejected by the recorder (not the contract)"
+    return [head, *lines, *warn]
+
+
+def file_notes(rec: Recording, path: str | Path) -> list[str]:
+    """Notes on the file itself: malformed records skipped, a file cut short that needs `fleet repair`."""
+    out = []
+    if rec.skipped:
+        out.append(f"{path}: skipped {rec.skipped} malformed records")
+    if rec.truncated:
+        out.append(
+            f"{path}: needs repair for standard MCAP readers ({rec.problem or 'no footer'}); "
+            f"`fleet repair {path}` rewrites every complete message into a valid file"
+        )
+    return out
+
+
+def add_notes(sub: object) -> None:
+    """`fleet report` and `fleet plot` (fleet/cli.py) also print ``file_notes`` and, for report, ``loss_lines``."""
+    import sys
+
+    choices = getattr(sub, "choices", {})
+    for name in ("report", "plot"):
+        p = choices.get(name)
+        if p is None:
+            continue
+        inner = p.get_default("func")
+        if inner is None:
+            continue
+
+        def wrapped(args: object, inner=inner, name=name) -> int:
+            from fleet import record
+
+            path = getattr(args, "recording", "")
+            if Path(path).is_file():
+                try:
+                    rec = record.read(path)
+                except Exception as e:  # the command itself says what it can
+                    print(f"{path}: unreadable ({type(e).__name__})", file=sys.stderr)
+                    return 2
+                for line in file_notes(rec, path):
+                    print(line)
+                if name == "report" and (rec.poses or rec.formations):
+                    rc = int(inner(args) or 0)
+                    for line in loss_lines(rec):
+                        print(line)
+                    return rc
+            return int(inner(args) or 0)
+
+        p.set_defaults(func=wrapped)

@@ -16,7 +16,10 @@
    then to the recorder, which finishes ``DIR/run.mcap``; prints `fleet report`'s table.
 
 Exit 0 when every agent lived to the end and exited cleanly, 1 otherwise (naming
-which), 2 for a bad scenario or bad flags.  With ``--only ROBOTS`` it starts the
+which), 2 for a bad scenario or bad flags, 3 (``EXIT_LOST_DATA``) when every agent was
+fine but the recording lost data: a robot's recorded pose stream has a hole longer than
+``fleet.stale_after`` (1 wins over 3; the lost-data line is printed either way).
+With ``--only ROBOTS`` it starts the
 agents of only those robots and waits for the others' tokens from other machines.
 """
 
@@ -40,6 +43,7 @@ from fleet.clock import ns
 STARTUP_TIMEOUT_S = 60.0
 START_DELAY_S = 0.3
 SETTLE_S = 0.3  # after the stop order, so the recording shows the robots at rest
+EXIT_LOST_DATA = 3  # every agent fine, but a robot's recorded pose stream has a hole longer than stale_after
 
 
 @dataclass
@@ -443,6 +447,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
     problems = [f"agent {a.label} (pid {a.proc.pid}) {a.died} at t = {a.died_t:.2f} s" for a in dead]
     problems += ended_badly
     mcap = out / "run.mcap"
+    holes: list[Any] = []
     if mcap.is_file():
         rec = record.read(mcap)
         ms = [report.follower_metrics(rec, r.name) for r in sc.robots if r.name in rec.formations]
@@ -450,13 +455,26 @@ def _run(f: _Fleet, recorder: bool) -> int:
             headers, rows = report.table_rows(ms)
             print_table(headers, rows, title=f"{sc.name} (fleet up)")
             print(report.approach_line(report.closest_approach(rec)))
-        cut = " (cut short)" if rec.truncated else ""
+        cut = " (cut short; `fleet repair` rewrites it for other MCAP readers)" if rec.truncated else ""
         print(f"wrote {mcap}{cut}: poses of {len(rec.poses)} robots, formation records of {len(rec.formations)}")
+        for line in report.loss_lines(rec, sc.name):
+            print(line)
+        holes = report.long_holes(rec, sc.fleet.stale_after)
     elif recorder:
         problems.append(f"no recording at {mcap}")
     for p in problems:
         print(f"error: {p}", file=sys.stderr)
-    return 1 if problems else 0
+    if holes:
+        worst = ", ".join(f"{h.robot} {h.hole_s:.2f} s" for h in holes)
+        print(
+            f"error: lost data: the recorded pose stream of {len(holes)} robot(s) has a hole longer than "
+            f"fleet.stale_after ({sc.fleet.stale_after:g} s): {worst}"
+            + ("" if problems else f"; exit status {EXIT_LOST_DATA}"),
+            file=sys.stderr,
+        )
+    if problems:
+        return 1
+    return EXIT_LOST_DATA if holes else 0
 
 
 def startup_timeout(sc: Any) -> float:
@@ -500,7 +518,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from fleet.agents.common import add_args as add_agent_args
     from fleet.rover_emulator import EMULATOR
 
-    p = sub.add_parser("up", help="run a scenario as a fleet of processes over Zenoh; record DIR/run.mcap")
+    p = sub.add_parser(
+        "up",
+        help="run a scenario as a fleet of processes over Zenoh; record DIR/run.mcap",
+        description="Run a scenario as a fleet of processes over Zenoh and record DIR/run.mcap.  Exit status: 0 "
+        "every agent lived to the end and exited cleanly; 1 an agent died, hung or failed (named); 2 a bad "
+        f"scenario or bad flags; {EXIT_LOST_DATA} lost data: every agent was fine but a robot's recorded pose "
+        "stream has a hole longer than fleet.stale_after (said on stderr; 1 wins over it).",
+    )
     p.add_argument("scenario")
     p.add_argument("--out", required=True, help="output folder (run.mcap, agents.json, logs/)")
     p.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")

@@ -64,6 +64,8 @@ FILE_TIERS = {
     "test_transport.py": "system",  # (mixed) the key layout alone: unit
     "test_untrusted_unit.py": "unit",
     "test_untrusted_fleet.py": "system",
+    "test_lost_counts.py": "unit",
+    "test_lost_messages.py": "system",
     "test_zenoh_fleet.py": "system",
 }
 

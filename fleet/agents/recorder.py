@@ -265,7 +265,8 @@ def main(cfg: AgentConfig) -> int:
                     return None
                 return robot, kind, f
             except (messages.MessageError, OverflowError, TypeError, ValueError) as e:
-                books.reject(f"{kind}: {str(e).split(':')[0][:40]}")
+                why = "not JSON" if str(e).startswith("not JSON") else str(e)[:60]
+                books.reject(f"{kind}: {why}")
                 return None
 
         def write(key: str, data: bytes, log_ns: int) -> None:
@@ -302,7 +303,7 @@ def main(cfg: AgentConfig) -> int:
                 r = books.robots.get(robot)
                 if r is None:
                     continue
-                if when < 0:  # the agent is back
+                if when < 0:  # the agent is back (its poses' absence still counts as a hole)
                     r.ended_at = None
                     continue
                 r.ended_at = when
