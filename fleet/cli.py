@@ -2,20 +2,71 @@
 
 Each subcommand lives in a module exposing ``add_parser(subparsers)`` (which sets
 ``func`` on its parser); ``SUBCOMMANDS`` lists them.  A bad scenario file ends the
-program with status 2 and one line naming the file, the field and the reason.
+program with status 2 and one line naming the file, the field and the reason; so does a
+bad option (``CliError``).  Long runs show a progress bar on a terminal.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from fleet.scenario import ScenarioError
 
 # Modules that add subcommands; each has add_parser(subparsers).
 SUBCOMMANDS = ["fleet.cli", "fleet.up", "fleet.compare", "fleet.repair"]
+
+
+class CliError(Exception):
+    """A bad option or output path: `fleet` prints ``error: <message>`` (one line) and exits 2."""
+
+
+def out_dir(path: str | Path, flag: str = "--out") -> Path:
+    """An output folder: created if missing; a clear error when it names an existing file."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise CliError(f"{flag} {p}: exists and is not a directory (give a folder, or remove the file)")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CliError(f"{flag} {p}: cannot create the folder: {e.strerror}") from None
+    return p
+
+
+# Work below this many robot-steps takes a few seconds or less: no progress bar.
+PROGRESS_MIN_WORK = 500_000
+
+
+@contextmanager
+def progress_bar(label: str, total: int, work: int | None = None) -> Iterator[Callable[[int, int], None] | None]:
+    """A ``progress(done, total)`` callback drawing rich's progress bar on stderr, or None when stderr is not
+    a terminal or the work (default: total) is small."""
+    if not sys.stderr.isatty() or (work if work is not None else total) < PROGRESS_MIN_WORK:
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    ) as prog:
+        task = prog.add_task(label, total=max(total, 1))
+
+        def update(done: int, _total: int) -> None:
+            prog.update(task, completed=done)
+
+        yield update
 
 
 def _load(path: str):
@@ -56,14 +107,21 @@ def run_sim(scenario_path: str, out: Path, duration: float | None = None, figure
     a test reads the file back), since reading the MCAP back costs more than simulating."""
     from fleet import record, report, sim
     from fleet.record_memory import MemorySink, Tee
+    from fleet.scenario import check_duration, check_sim_work, check_steps
 
     sc = _load(scenario_path)
-    out.mkdir(parents=True, exist_ok=True)
+    dur = check_duration(sc, scenario_path, duration)
+    check_sim_work(sc, scenario_path, dur)
+    out = out_dir(out)
     mcap_path = out / "run.mcap"
     meta = record.sim_metadata("fleet sim", sc, scenario_path, duration)
     mem = MemorySink(str(mcap_path), meta)
-    with record.McapWriter(mcap_path, metadata=meta) as w:
-        res = sim.Simulator(sc).run(duration=duration, sink=Tee(record.SimSink(w), mem))
+    n = check_steps(sc.step, dur)
+    with (
+        record.McapWriter(mcap_path, metadata=meta) as w,
+        progress_bar("fleet sim", n, n * len(sc.robots)) as prog,
+    ):
+        res = sim.Simulator(sc).run(duration=duration, sink=Tee(record.SimSink(w), mem), progress=prog)
     rec = mem.recording()
     ms = report.metrics(rec)
     if figures:
@@ -130,14 +188,19 @@ def cmd_plot(args: argparse.Namespace) -> int:
     if args.out is None and args.animate is None:
         print("fleet plot: give --out DIR, --animate OUT.gif, or both", file=sys.stderr)
         return 2
+    if args.animate is not None and Path(args.animate).is_dir():
+        raise CliError(f"--animate {args.animate}: is a directory; want a .gif or .mp4 file name")
     if args.out is not None:
-        for f in report.plot(rec, Path(args.out)):
+        for f in report.plot(rec, out_dir(args.out)):
             print(f"wrote {f}")
     if args.animate is not None:
         from fleet.animate import animate
 
+        frames = 200
         try:
-            print(f"wrote {animate(rec, args.animate)}")
+            with progress_bar("fleet plot --animate", frames, frames * 10_000) as prog:
+                path = animate(rec, args.animate, max_frames=frames, progress=prog)
+            print(f"wrote {path}")
         except ValueError as e:
             print(f"fleet plot: {e}", file=sys.stderr)
             return 2
@@ -169,8 +232,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_plot)
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("fleet-formation")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleet", description="Leader-follower formation control for ground robots.")
+    parser.add_argument("--version", action="version", version=f"fleet {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     for mod in SUBCOMMANDS:
         importlib.import_module(mod).add_parser(sub)
@@ -183,17 +256,32 @@ def main(argv: list[str] | None = None) -> int:
         from fleet.rover_emulator import run_emulator
 
         return run_emulator(argv[2:])  # its own flags (no scenario), parsed by the emulator
-    args = build_parser().parse_args(argv)
-    if args.command == "sim" and args.duration is not None and not args.duration > 0:
-        print(f"--duration must be > 0, got {args.duration}", file=sys.stderr)
-        return 2
     try:
-        return int(args.func(args) or 0)
-    except ScenarioError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        args = build_parser().parse_args(argv)
+        if args.command == "sim" and args.duration is not None and not args.duration > 0:
+            print(f"--duration must be > 0, got {args.duration}", file=sys.stderr)
+            return 2
+        try:
+            rc = int(args.func(args) or 0)
+        except (ScenarioError, CliError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        except (RecursionError, OverflowError, MemoryError) as e:
+            # A last net: an input beyond what fleet can compute with still ends in one line, not a traceback.
+            print(
+                f"error: {args.command}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}",
+                file=sys.stderr,
+            )
+            return 2
+        sys.stdout.flush()  # inside the try: a closed pipe (`fleet check ... | head -1`) ends quietly
+        return rc
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # The reader went away: point stdout at /dev/null so the interpreter's final flush cannot fail again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a shell reports a process a closed pipe ended
 
 
 if __name__ == "__main__":
