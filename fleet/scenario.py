@@ -904,13 +904,14 @@ def load(path: str | Path) -> Scenario:
         raise ScenarioError(p, "is a directory, want a YAML file") from None
     except OSError as e:
         raise ScenarioError(p, f"cannot read: {e.strerror}") from None
-    with os.fdopen(fd, "rb") as f:
-        st = os.fstat(f.fileno())
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
         if stat.S_ISDIR(st.st_mode):
             raise ScenarioError(p, "is a directory, want a YAML file")
-        if not stat.S_ISREG(st.st_mode):
-            kind = "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device or socket"
-            raise ScenarioError(p, f"is {kind}, not a regular file; want a YAML file")
+        kind = "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device or socket"
+        raise ScenarioError(p, f"is {kind}, not a regular file; want a YAML file")
+    with os.fdopen(fd, "rb") as f:
         if st.st_size > MAX_FILE_BYTES:
             raise ScenarioError(p, f"{st.st_size} bytes: a scenario file may be at most {MAX_FILE_BYTES} bytes")
         try:
