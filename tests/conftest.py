@@ -66,6 +66,8 @@ FILE_TIERS = {
     "test_untrusted_fleet.py": "system",
     "test_lost_counts.py": "unit",
     "test_lost_messages.py": "system",
+    "test_repair.py": "system",
+    "test_repair_cut.py": "unit",
     "test_zenoh_fleet.py": "system",
 }
 
