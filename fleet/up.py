@@ -368,8 +368,10 @@ def _run(f: _Fleet, recorder: bool) -> int:
             s.declare_subscriber(keys.all_status, status),
             s.declare_subscriber(keys.all_robot_status, robot_status),
         ]
-        start_pub = s.declare_publisher(keys.start)
-        stop_pub = s.declare_publisher(keys.stop)
+        # Run control is rare and must arrive: block rather than drop (fleet up runs no control loop; docs/zenoh.md).
+        block = transport.zenoh.CongestionControl.BLOCK
+        start_pub = s.declare_publisher(keys.start, congestion_control=block)
+        stop_pub = s.declare_publisher(keys.stop, congestion_control=block)
         try:
             # ---- wait until everyone is up (rovers: connected, GUIDED and armed)
             t_open = time.time()
