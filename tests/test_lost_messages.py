@@ -111,3 +111,31 @@ def test_a_hole_in_a_robots_stream_is_exit_3_and_said(tmp_path):
         assert "lost data" in log and "f4" in log, log
     r = subprocess.run([*cli_cmd(), "report", str(out / "run.mcap")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "warning: f4: no pose recorded for" in r.stdout, r.stdout
+
+
+def test_a_killed_robots_last_recorded_pose_is_at_rest(tmp_path):
+    out, port = tmp_path / "up", transport.free_port()
+    out.mkdir()
+    p = _up(out, 6.0, port)
+    try:
+        wait_file(out / "agents.json", SLACK_S, p)
+        moving = wait_recorded(
+            out / "run.mcap",
+            lambda rec: "f4" in rec.poses and rec.poses["f4"]["t"][-1] > 1.5 and abs(rec.poses["f4"]["v"][-1]) > 0.01,
+            SLACK_S,
+            p,
+        )
+        assert moving
+        os.kill(_pid(out, "f4", "sim_robot"), signal.SIGKILL)
+        rc = p.wait(6.0 + SLACK_S)
+    finally:
+        kill_tree(p, out)
+    assert rc == 1
+    rec = record.read(out / "run.mcap")
+    f4 = rec.poses["f4"]
+    assert f4["v"][-1] == 0.0 and f4["w"][-1] == 0.0
+    # written when its last pose showed it moving (nearly always: it was killed on the move), where and when
+    # it was last heard of; a failsafe that had stopped it just before leaves nothing to write
+    if rec.recorder["robots"]["f4"]["at_rest_written"]:
+        assert f4["x"][-1] == f4["x"][-2] and f4["t"][-1] == f4["t"][-2]
+    assert rec.recorder["robots"]["f4"]["longest_hole_s"] < 0.5  # an agent's end is no hole in its stream
