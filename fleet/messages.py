@@ -433,6 +433,7 @@ class RobotStatus(NamedTuple):
     armed: bool | None = None
     elapsed_s: float | None = None
     stamp: float | None = None
+    seq: int | None = None
 
 
 def encode_robot_status(s: RobotStatus) -> bytes:
@@ -464,6 +465,7 @@ def decode_robot_status(data: bytes | str) -> RobotStatus:
         armed,
         _opt_num(d, "elapsed_s", TIME_MAX),
         None if ns is None else ns * 1e-9,
+        _seq(d),
     )
 
 

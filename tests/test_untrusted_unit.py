@@ -306,6 +306,8 @@ def test_seq_on_every_contract_message():
     assert messages.decode_formation_seq(messages.encode_formation(rec))[1] is None
     with pytest.raises(MessageError):
         messages.decode_seq(_j({"seq": "1"}))
+    rs = messages.RobotStatus("r", "mavlink_bridge", "ok", stamp=1.0, seq=2)
+    assert messages.decode_robot_status(messages.encode_robot_status(rs)).seq == 2
 
 
 def test_seq_counts_from_zero_and_zero_commands_carry_it():

@@ -282,6 +282,7 @@ class _Status:
         self.text = ""
         self.next = 0.0
         self.elapsed_s: float | None = None  # sent with every status until the state changes
+        self.seq = Seq()
 
     def set(
         self,
@@ -309,7 +310,16 @@ class _Status:
             self.pub.put(
                 messages.encode_robot_status(
                     messages.RobotStatus(
-                        self.name, "mavlink_bridge", state, text, self.url, mode, armed, self.elapsed_s, time.time()
+                        self.name,
+                        "mavlink_bridge",
+                        state,
+                        text,
+                        self.url,
+                        mode,
+                        armed,
+                        self.elapsed_s,
+                        time.time(),
+                        self.seq(),
                     )
                 )
             )
