@@ -38,8 +38,8 @@ def out_dir(path: str | Path, flag: str = "--out") -> Path:
     return p
 
 
-# Work below this many robot-steps takes a few seconds or less: no progress bar.
-PROGRESS_MIN_WORK = 500_000
+# Work below this many robot-steps takes about two seconds or less (fleet sim): no progress bar.
+PROGRESS_MIN_WORK = 50_000
 
 
 @contextmanager

@@ -38,6 +38,7 @@ from fleet.scenario import LAW_NAMES, Scenario, ScenarioError, SweepCfg, load, w
 
 # The batch engine's budget for one sweep [robot-steps] (numpy: ~1e7-1e8 robot-steps/s).
 MAX_SWEEP_WORK = 10_000_000_000
+MAX_SAMPLES = 1_000_000
 
 # Increments of w below this [rad/s] are rounding noise on a settled command, not chattering.
 CHATTER_DW_EPS = 1e-9
@@ -449,7 +450,7 @@ def _spinner(label: str, work: int) -> Iterator[None]:
     """rich's spinner with elapsed time on stderr while the batch engine runs (one numpy call: no fraction)."""
     from fleet.cli import PROGRESS_MIN_WORK
 
-    if not sys.stderr.isatty() or work < 20 * PROGRESS_MIN_WORK:
+    if not sys.stderr.isatty() or work < 400 * PROGRESS_MIN_WORK:
         yield
         return
     from rich.console import Console
@@ -503,8 +504,8 @@ def plot_sweep(summary: dict[str, Any], res: Any, tol: float, path: Path) -> Non
 def cmd_sweep(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    if args.samples < 1:
-        print(f"error: --samples must be >= 1, got {args.samples}", file=sys.stderr)
+    if not 1 <= args.samples <= MAX_SAMPLES:
+        print(f"error: --samples must be in 1..{MAX_SAMPLES}, got {args.samples}", file=sys.stderr)
         return 2
     for flag in ("duration", "step"):
         val = getattr(args, flag)

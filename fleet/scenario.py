@@ -52,9 +52,10 @@ MAX_CHAIN_DEPTH = 100  # followers between a robot and its root
 MAX_NAME = 64  # characters of a robot name
 MAX_OTHER = 1e6  # any other number
 # What `fleet sim` and `fleet compare` (one Python step per robot) take on in one run: robot-steps, and
-# robot-pair-steps when the safety filter is on (each filtered robot hears every other).
-MAX_ROBOT_STEPS = 100_000_000
-MAX_PAIR_STEPS = 1_000_000_000
+# robot-pair-steps when the safety filter is on (each filtered robot hears every other): ~15 minutes each at the
+# ~2.5e4 robot-steps per second (5e5 pair-steps per second) of a 2-core machine.
+MAX_ROBOT_STEPS = 20_000_000
+MAX_PAIR_STEPS = 200_000_000
 NAME_RE = r"^[A-Za-z][A-Za-z0-9_]*$"
 
 
@@ -474,7 +475,7 @@ class FleetCfg(_Strict):
 
     namespace: str = Field(
         "fleet",
-        pattern=r"^[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*$",
+        pattern=r"^[A-Za-z][A-Za-z0-9_-]*(/[A-Za-z][A-Za-z0-9_-]*)*$",
         max_length=200,
         description="first chunk(s) of every Zenoh key, so two fleets can share one network",
     )

@@ -152,6 +152,7 @@ BOUND_CASES = [
     ("seed-negative", mutate(_set(["measurement"], {"seed": -1})), ["measurement.seed", "greater than or equal"]),
     ("duplicate-key", _append("step: 0.01\n"), ["duplicate key 'step' (first on line"]),
     ("alias", "a: &x 1\nrobots: *x\n", ["aliases"]),
+    ("namespace-dash", mutate(_set(["fleet"], {"namespace": "-f1"})), ["fleet.namespace", "pattern"]),
 ]
 
 
