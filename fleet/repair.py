@@ -20,8 +20,6 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import zstandard
-
 _MAGIC = b"\x89MCAP0\r\n"
 _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _FOOTER, _METADATA = 0x03, 0x04, 0x05, 0x06, 0x02, 0x0C
 _REC = struct.Struct("<BQ")
@@ -101,6 +99,8 @@ def _records(s: Salvage, buf: bytes, partial: bool = False) -> int:
 
 def _cut_chunk(s: Salvage, buf: bytes, body: int) -> None:
     """The messages that decompress from a chunk whose writer never came back to finish it."""
+    import zstandard
+
     compression, p = _string(buf, body + 28)
     data = buf[p + 8 :]
     if compression == "zstd":
@@ -117,6 +117,8 @@ def _cut_chunk(s: Salvage, buf: bytes, body: int) -> None:
 
 def salvage(buf: bytes) -> Salvage:
     """Everything readable in ``buf`` (an MCAP file's bytes), complete or cut short."""
+    import zstandard
+
     s = Salvage()
     if buf[:8] != _MAGIC:
         s.problem = "not an MCAP file (no magic)"
@@ -236,6 +238,39 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, metavar="FIXED.mcap", help="where to write (default RUN.repaired.mcap)")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.set_defaults(func=cmd_repair)
-    from fleet import report
+    add_notes(sub)
 
-    report.add_notes(sub)
+
+def add_notes(sub: object) -> None:
+    """`fleet report` and `fleet plot` (fleet/cli.py) also print ``report.file_notes`` (malformed records skipped,
+    a file that needs repair) and, for report, ``report.loss_lines`` (lost messages, longest holes)."""
+    choices = getattr(sub, "choices", {})
+    for name in ("report", "plot"):
+        p = choices.get(name)
+        if p is None:
+            continue
+        inner = p.get_default("func")
+        if inner is None:
+            continue
+
+        def wrapped(args: object, inner=inner, name=name) -> int:
+            from fleet import record
+            from fleet.report import file_notes, loss_lines
+
+            path = getattr(args, "recording", "")
+            if Path(path).is_file():
+                try:
+                    rec = record.read(path)
+                except Exception as e:  # the command itself says what it can
+                    print(f"{path}: unreadable ({type(e).__name__})", file=sys.stderr)
+                    return 2
+                for line in file_notes(rec, path):
+                    print(line)
+                if name == "report" and (rec.poses or rec.formations):
+                    rc = int(inner(args) or 0)
+                    for line in loss_lines(rec):
+                        print(line)
+                    return rc
+            return int(inner(args) or 0)
+
+        p.set_defaults(func=wrapped)

@@ -501,38 +501,3 @@ def file_notes(rec: Recording, path: str | Path) -> list[str]:
             f"`fleet repair {path}` rewrites every complete message into a valid file"
         )
     return out
-
-
-def add_notes(sub: object) -> None:
-    """`fleet report` and `fleet plot` (fleet/cli.py) also print ``file_notes`` and, for report, ``loss_lines``."""
-    import sys
-
-    choices = getattr(sub, "choices", {})
-    for name in ("report", "plot"):
-        p = choices.get(name)
-        if p is None:
-            continue
-        inner = p.get_default("func")
-        if inner is None:
-            continue
-
-        def wrapped(args: object, inner=inner, name=name) -> int:
-            from fleet import record
-
-            path = getattr(args, "recording", "")
-            if Path(path).is_file():
-                try:
-                    rec = record.read(path)
-                except Exception as e:  # the command itself says what it can
-                    print(f"{path}: unreadable ({type(e).__name__})", file=sys.stderr)
-                    return 2
-                for line in file_notes(rec, path):
-                    print(line)
-                if name == "report" and (rec.poses or rec.formations):
-                    rc = int(inner(args) or 0)
-                    for line in loss_lines(rec):
-                        print(line)
-                    return rc
-            return int(inner(args) or 0)
-
-        p.set_defaults(func=wrapped)
