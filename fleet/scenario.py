@@ -662,6 +662,12 @@ def _reason(err: dict[str, Any]) -> str:
     return msg
 
 
+class _DuplicateKey(yaml.MarkedYAMLError):
+    def __init__(self, key: str, first_line: int, mark: Any) -> None:
+        super().__init__(problem=f"duplicate key (first on line {first_line})", problem_mark=mark)
+        self.key = key
+
+
 class _Loader(yaml.SafeLoader):
     """yaml's SafeLoader with limits: nesting depth, integer digits, no aliases, and duplicate keys an error."""
 
@@ -692,10 +698,7 @@ class _Loader(yaml.SafeLoader):
                 if isinstance(k, yaml.ScalarNode):
                     key = (k.tag, k.value)
                     if key in first:
-                        raise yaml.MarkedYAMLError(
-                            problem=f"duplicate key {_clip(repr(k.value), 70)} (first on line {first[key]})",
-                            problem_mark=k.start_mark,
-                        )
+                        raise _DuplicateKey(str(k.value), first[key], k.start_mark)
                     first[key] = k.start_mark.line + 1
         return super().construct_mapping(node, deep)
 
@@ -730,6 +733,9 @@ def parse(text: str, path: str = "<scenario>") -> Scenario:
         raise ScenarioError(path, "the file is empty; a scenario is a YAML mapping with at least 'robots'")
     try:
         root, data = _yaml(text)
+    except _DuplicateKey as e:
+        line = e.problem_mark.line + 1 if e.problem_mark is not None else None
+        raise ScenarioError(path, str(e.problem), e.key, line) from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = mark.line + 1 if mark is not None else None

@@ -150,7 +150,7 @@ BOUND_CASES = [
     ("record-every-string", mutate(_set(["record_every"], "2")), ["record_every", "valid integer"]),
     ("safety-enabled-string", mutate(_set(["safety"], {"enabled": "yes"})), ["safety.enabled", "boolean"]),
     ("seed-negative", mutate(_set(["measurement"], {"seed": -1})), ["measurement.seed", "greater than or equal"]),
-    ("duplicate-key", _append("step: 0.01\n"), ["duplicate key 'step' (first on line"]),
+    ("duplicate-key", _append("step: 0.01\n"), [": step: duplicate key (first on line"]),
     ("alias", "a: &x 1\nrobots: *x\n", ["aliases"]),
     ("namespace-dash", mutate(_set(["fleet"], {"namespace": "-f1"})), ["fleet.namespace", "pattern"]),
 ]
