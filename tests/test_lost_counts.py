@@ -31,10 +31,15 @@ def test_robot_hole_by_stamps_from_the_start_to_the_end():
     assert r2.hole_s == 3.0
 
 
-def test_plausible_rejects_what_no_robot_means():
-    ok = messages.PoseMsg(1.0, 1.0, 2.0, 0.5, 0.3, 0.1, 1.0)
-    assert recorder.plausible(ok) == ""
-    assert recorder.plausible(ok._replace(x=1e308)) and recorder.plausible(ok._replace(v=1e9))
+def test_the_recorders_decoder_rejects_what_no_robot_means():
+    ok = messages.encode_pose_stamped(1.0, 1.0, 2.0, 0.5, 0.3, 0.1, 1_000_000_000)
+    assert messages.decode_pose(ok).x == 1.0
+    for bad in (
+        messages.encode_pose_stamped(1.0, 1e308, 2.0, 0.5, 0.3, 0.1, 1_000_000_000),
+        messages.encode_pose_stamped(1.0, 1.0, 2.0, 0.5, 1e9, 0.1, 1_000_000_000),
+    ):
+        with pytest.raises(messages.MessageError):
+            messages.decode_pose(bad)
 
 
 def _write(path: Path, poses: list[bytes], forms: list[bytes], meta: dict[str, str] | None = None) -> None:

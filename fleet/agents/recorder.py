@@ -6,7 +6,7 @@ Topic = ``/`` + Zenoh key, log_time = wall-clock receive time [ns since the Unix
 (its bytes unchanged) only on a contract channel of a robot of the scenario (a pose of any
 robot, a formation record of a follower, naming its leader) and only when it decodes
 (``messages.decode_pose`` / ``decode_formation``) with numbers a robot can mean
-(``plausible``) and a stamp not in the future beyond ``FUTURE_S``.  Everything else is
+(the decoders of ``fleet.messages``: types, finite numbers, bounds) and a stamp not in the future beyond ``messages.FUTURE_TOLERANCE_S``.  Everything else is
 counted (``rejected``, by reason) and dropped; no value can end the recorder.
 
 Nothing lost without a word: every contract message carries ``seq`` (per publisher, from
@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import math
 import sys
 import threading
 import time
@@ -49,34 +48,7 @@ from fleet.foxglove import SceneState
 FLUSH_S = 0.25
 SCENE_S = 0.1  # Foxglove scene (fleet.foxglove) at 10 Hz beside the contract's channels
 CHUNK_BYTES = 64 * 1024
-FUTURE_S = 1.0  # a pose stamped further ahead of our clock than this is rejected
-MAX_POS_M = 1e6  # |x|, |y| a robot can be at
-MAX_SPEED = 1e3  # |v| [m/s], |w| [rad/s] a robot can report
-MAX_T_S = 1e9  # |t| [s]
 MAX_REASONS = 20  # distinct rejection reasons kept (the rest counted under "other")
-
-
-def plausible(p: messages.PoseMsg) -> str:
-    """Why a decoded pose is not one a robot can mean ("" when it is)."""
-    if abs(p.x) > MAX_POS_M or abs(p.y) > MAX_POS_M:
-        return "position out of range"
-    if abs(p.v) > MAX_SPEED or abs(p.w) > MAX_SPEED:
-        return "speed out of range"
-    if abs(p.theta) > 2 * math.pi + 1e-6:
-        return "heading out of range"
-    if abs(p.t) > MAX_T_S:
-        return "t out of range"
-    return ""
-
-
-def _seq(data: bytes) -> int | None:
-    """The message's ``seq`` (None when absent or not a non-negative integer: no gap counting)."""
-    try:
-        d = orjson.loads(data)
-    except orjson.JSONDecodeError:
-        return None
-    s = d.get("seq") if isinstance(d, dict) else None
-    return s if type(s) is int and 0 <= s < 2**63 else None
 
 
 @dataclass
@@ -240,8 +212,9 @@ def main(cfg: AgentConfig) -> int:
         w = record.McapWriter(path, namespace=sc.fleet.namespace, metadata=meta, chunk_size=CHUNK_BYTES)
         scene = SceneState()
 
-        def accept(key: str, data: bytes, log_ns: int) -> tuple[str, str, Any] | None:
-            """(robot, kind, decoded) of a message the contract allows, else None (counted)."""
+        def accept(key: str, data: bytes, log_ns: int) -> tuple[str, str, Any, int | None] | None:
+            """(robot, kind, decoded, seq) of a message the contract allows, else None (counted).  The
+            decoders (``fleet.messages``) check types, finiteness and the bounds a robot can mean."""
             robot, kind = keys.split(key)
             if robot not in leaders or key not in (keys.pose(robot), keys.formation(robot)):
                 books.reject(f"{kind or 'key'}: not a contract channel of this scenario")
@@ -249,21 +222,18 @@ def main(cfg: AgentConfig) -> int:
             try:
                 if kind == "pose":
                     p = messages.decode_pose(data)
-                    why = plausible(p)
-                    if not why and p.stamp > log_ns * 1e-9 + FUTURE_S:
-                        why = "stamped in the future"
-                    if why:
-                        books.reject(f"pose: {why}")
+                    if messages.stamp_in_future(p.stamp, log_ns * 1e-9):
+                        books.reject("pose: stamped in the future")
                         return None
-                    return robot, kind, p
-                f = messages.decode_formation(data)
+                    return robot, kind, p, p.seq
+                f, fseq = messages.decode_formation_seq(data)
                 if leaders[robot] is None:
                     books.reject("formation: from a robot that follows no one")
                     return None
                 if f.leader != leaders[robot]:
                     books.reject("formation: names another leader")
                     return None
-                return robot, kind, f
+                return robot, kind, f, fseq
             except (messages.MessageError, OverflowError, TypeError, ValueError) as e:
                 why = "not JSON" if str(e).startswith("not JSON") else str(e)[:60]
                 books.reject(f"{kind}: {why}")
@@ -275,12 +245,12 @@ def main(cfg: AgentConfig) -> int:
             got = accept(key, data, log_ns)
             if got is None:
                 return
-            robot, kind, msg = got
+            robot, kind, msg, seq = got
             ch = books.channels.get(key)
             if ch is None:
                 ch = books.channels[key] = Channel()
             ch.received += 1
-            ch.seq(_seq(data))
+            ch.seq(seq)
             log_ns = max(log_ns, last_log.get(key, 0))
             last_log[key] = log_ns
             assert w is not None
@@ -289,9 +259,9 @@ def main(cfg: AgentConfig) -> int:
             with contextlib.suppress(Exception):  # the live scene is a view: no value of it may end the recorder
                 if kind == "pose":
                     books.robots[robot].pose(msg, start)
-                    scene.pose(robot, orjson.loads(data))
+                    scene.pose(robot, {"x": msg.x, "y": msg.y, "theta": msg.theta})
                 else:
-                    scene.formation(robot, orjson.loads(data))
+                    scene.formation(robot, {"leader": msg.leader, "lx_d": msg.lx_d, "ly_d": msg.ly_d})
 
         def at_rest() -> None:
             """A final at-rest pose for each robot whose robot agent ended while its last pose showed it moving."""
