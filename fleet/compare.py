@@ -143,7 +143,7 @@ def run_compare(
 ) -> dict[str, Any]:
     """Run ``laws`` on the scenario; write DIR/<law>/run.mcap, compare.json, compare.png; return the JSON dict."""
     from fleet import record, sim
-    from fleet.cli import out_dir, progress_bar
+    from fleet.cliutil import out_dir, progress_bar
     from fleet.scenario import check_duration, check_sim_work, check_steps
 
     sc0 = load(scenario_path)
@@ -343,7 +343,7 @@ def run_sweep(
     import yaml
 
     from fleet import batch
-    from fleet.cli import CliError, out_dir
+    from fleet.cliutil import CliError, out_dir
     from fleet.scenario import MAX_DURATION, MIN_STEP, check_duration, check_steps
 
     sc = load(scenario_path)
@@ -448,7 +448,7 @@ def run_sweep(
 @contextmanager
 def _spinner(label: str, work: int) -> Iterator[None]:
     """rich's spinner with elapsed time on stderr while the batch engine runs (one numpy call: no fraction)."""
-    from fleet.cli import PROGRESS_MIN_WORK
+    from fleet.cliutil import PROGRESS_MIN_WORK
 
     if not sys.stderr.isatty() or work < 400 * PROGRESS_MIN_WORK:
         yield

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet import formation, messages, transport
+from fleet.cliutil import out_dir
 from fleet.clock import ns
 
 STARTUP_TIMEOUT_S = 60.0
@@ -261,12 +262,9 @@ def cmd_up(args: argparse.Namespace) -> int:
     if unknown:
         print(f"--only: no robot {unknown[0]!r} in {args.scenario} (robots: {', '.join(names)})", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = out_dir(args.out)  # an existing file there: one line, exit 2 (fleet.cli)
     (out / "logs").mkdir(exist_ok=True)
-    stats_dir = Path(args.stats) if args.stats else None
-    if stats_dir is not None:
-        stats_dir.mkdir(parents=True, exist_ok=True)
+    stats_dir = out_dir(args.stats, "--stats") if args.stats else None
     for stale in ("agents.json", "run.mcap"):
         (out / stale).unlink(missing_ok=True)
     listen = args.listen or [f"tcp/127.0.0.1:{transport.free_port()}"]
@@ -320,7 +318,8 @@ def cmd_up(args: argparse.Namespace) -> int:
                 proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=lf, stderr=lf, start_new_session=True)
             agents.append(Agent(name, kind, proc, log))
         timeout = args.startup_timeout if args.startup_timeout is not None else startup_timeout(sc)
-        run = _Fleet(sc, duration, out, keys, conf, agents, expected, stop, why, tty, args.listen, timeout)
+        print(f"fleet up: Zenoh router on {' '.join(listen)}; agents connect to {endpoint}", flush=True)
+        run = _Fleet(sc, duration, out, keys, conf, agents, expected, stop, why, tty, listen, timeout)
         return _run(run, recorder=not args.no_recorder)
     except transport.TransportError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -408,7 +407,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
             start_msg = messages.encode_run_start(ns(start), duration, messages.new_run_id())
             start_pub.put(start_msg)
             print(
-                f"fleet up: {len(agents)} agents up (router {' '.join(f.listen or ['loopback'])}); "
+                f"fleet up: {len(agents)} agents up (router {' '.join(f.listen or [])}); "
                 f"running {sc.name!r} for {duration:g} s; Ctrl-C stops",
                 flush=True,
             )
