@@ -24,6 +24,7 @@ Measurement noise, delay and drops (``measurement:``) are not modelled here.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -140,19 +141,21 @@ def run(
     tail_frac: float = TAIL_FRAC,
     conv_tol: float = CONV_TOL_M,
     chunk: int = CHUNK,
+    progress: Callable[[int, int], None] | None = None,
 ) -> BatchResult:
     """Simulate every sample of ``ic``; records (for the metrics) every ``sc.record_every`` steps.
 
     Samples are independent, so they run in passes of ``chunk`` samples (faster than one
-    pass over very long arrays); the results are the same either way.
+    pass over very long arrays); the results are the same either way.  ``progress(done, total)``
+    (optional) is called now and then with the samples x steps done so far.
     """
     if ic.samples <= chunk:
-        return _run(sc, ic, duration, tail_frac, conv_tol)
+        return _run(sc, ic, duration, tail_frac, conv_tol, progress, 0, ic.samples)
     parts = []
     for lo in range(0, ic.samples, chunk):
         hi = min(lo + chunk, ic.samples)
         sub = InitialConditions(hi - lo, {k: tuple(a[lo:hi] for a in v) for k, v in ic.rel.items()})  # type: ignore[misc]
-        parts.append(_run(sc, sub, duration, tail_frac, conv_tol))
+        parts.append(_run(sc, sub, duration, tail_frac, conv_tol, progress, lo, ic.samples))
     first = parts[0]
     fol = {
         name: FollowerBatch(
@@ -176,6 +179,9 @@ def _run(
     duration: float | None,
     tail_frac: float,
     conv_tol: float,
+    progress: Callable[[int, int], None] | None = None,
+    done_before: int = 0,
+    samples_total: int = 0,
 ) -> BatchResult:
     n_s = ic.samples
     dt = sc.step
@@ -246,7 +252,10 @@ def _run(
         for b in followers
     }
     j = 0  # record index
+    total = samples_total * (n + 1)
     for k in range(n + 1):
+        if progress is not None and k % 200 == 0:
+            progress(done_before * (n + 1) + k * n_s, total)
         t = k * dt
         recording = k % every == 0
         in_tail = recording and bool(tail_rec[j])

@@ -21,8 +21,6 @@ import json
 import math
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -343,7 +341,7 @@ def run_sweep(
     import yaml
 
     from fleet import batch
-    from fleet.cliutil import CliError, out_dir
+    from fleet.cliutil import CliError, out_dir, progress_bar
     from fleet.scenario import MAX_DURATION, MIN_STEP, check_duration, check_steps
 
     sc = load(scenario_path)
@@ -375,8 +373,10 @@ def run_sweep(
     cfg = cfg or sc.sweep or SweepCfg()
     ic = batch.sample_initial(sc, samples, cfg)
     t0 = time.perf_counter()
-    with _spinner(f"fleet sweep: {samples} samples x {steps} steps", samples * len(sc.robots) * steps):
-        res = batch.run(sc, ic, duration=duration)
+    with progress_bar(
+        f"fleet sweep: {samples} samples", samples * (steps + 1), samples * len(sc.robots) * steps
+    ) as prog:
+        res = batch.run(sc, ic, duration=duration, progress=prog)
     elapsed = time.perf_counter() - t0
     fol = res.followers
     tails = np.stack([f.tail_err for f in fol.values()])  # (followers, N)
@@ -443,23 +443,6 @@ def run_sweep(
     if figures:
         plot_sweep(summary, res, cfg.tol, out / "sweep_hist.png")
     return summary
-
-
-@contextmanager
-def _spinner(label: str, work: int) -> Iterator[None]:
-    """rich's spinner with elapsed time on stderr while the batch engine runs (one numpy call: no fraction)."""
-    from fleet.cliutil import PROGRESS_MIN_WORK
-
-    if not sys.stderr.isatty() or work < 400 * PROGRESS_MIN_WORK:
-        yield
-        return
-    from rich.console import Console
-    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
-
-    cols = (SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn())
-    with Progress(*cols, console=Console(stderr=True), transient=True) as prog:
-        prog.add_task(label, total=None)
-        yield
 
 
 def plot_sweep(summary: dict[str, Any], res: Any, tol: float, path: Path) -> None:
