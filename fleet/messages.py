@@ -384,6 +384,8 @@ class ControllerStatus(NamedTuple):
     stamp: float | None = None
     rejected: int | None = None  # malformed or out-of-range messages this agent received and dropped
     seq: int | None = None
+    note: str = ""  # the last formation record's note: the law's and the safety filter's flags
+    v_slot: float | None = None  # [m/s] the slot's speed when the note says slot_unreachable
 
 
 def encode_status(s: ControllerStatus) -> bytes:
@@ -415,6 +417,8 @@ def decode_status(data: bytes | str) -> ControllerStatus:
         None if ns is None else ns * 1e-9,
         _opt_int(d, "rejected"),
         _seq(d),
+        _str(d, "note", ""),
+        _opt_num(d, "v_slot", SPEED_MAX, 0.0),
     )
 
 

@@ -125,6 +125,17 @@ class Status:
         self.keys = keys
         self.by_robot: dict[str, messages.ControllerStatus] = {}
         self.bad = 0
+        self._unreachable_said: set[str] = set()
+
+    def unreachable_news(self) -> list[str]:
+        """A line for each follower whose slot has become unreachable (once each), with the speed it needs."""
+        out = []
+        for robot, d in list(self.by_robot.items()):
+            if "slot_unreachable" in d.note and robot not in self._unreachable_said:
+                self._unreachable_said.add(robot)
+                need = f": it needs {d.v_slot:.2f} m/s" if d.v_slot is not None else ""
+                out.append(f"{robot}: slot unreachable (it moves faster than the robot may drive){need}")
+        return out
 
     def __call__(self, sample: Any) -> None:
         try:
@@ -216,8 +227,14 @@ class Display:
             room = max(self.live.console.size.height - 8, 3)
             rows, hidden = self._rows(status, room)
             for name, lead, d in rows:
-                st = d.state
-                style = "green" if st == "ok" else "red" if st in ("leader_lost", "upstream_lost", "stale_pose") else ""
+                st = d.state if not d.note else f"{d.state} ({d.note})"
+                style = (
+                    "green"
+                    if st == "ok"
+                    else "red"
+                    if d.state in ("leader_lost", "upstream_lost", "stale_pose")
+                    else ""
+                )
                 tab.add_row(
                     name,
                     lead,
@@ -242,7 +259,7 @@ class Display:
             for name, lead in self.followers:
                 d = status.by_robot.get(name, _NO_STATUS)
                 lines.append(
-                    f"  {name:<12} <- {lead:<12} {d.state:<13} err {_fmt(d.dist, '.3f'):>6} m"
+                    f"  {name:<12} <- {lead:<12} {d.state + (f' ({d.note})' if d.note else ''):<13} err {_fmt(d.dist, '.3f'):>6} m"
                     f"  e_theta {_fmt(d.e_theta, '+.3f'):>6} rad  {_fmt(d.rate_hz, '.0f'):>4} Hz"
                 )
             print("\n".join(lines), flush=True, file=self.stream)
@@ -429,6 +446,8 @@ def _run(f: _Fleet, recorder: bool) -> int:
                             disp.note(f"agent {a.label} (pid {a.proc.pid}) {a.died} at t = {elapsed:.2f} s")
                     while robot_status.lines:
                         disp.note(robot_status.lines.popleft())
+                    for line in status.unreachable_news():
+                        disp.note(line)
                     disp.update(elapsed, status, dead)
                     stop.wait(0.1)
                 disp.update(max(0.0, time.time() - start), status, dead)

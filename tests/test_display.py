@@ -64,3 +64,13 @@ def test_plain_lines_without_a_terminal():
     assert lines[0].startswith("t =   0.0 / 40 s")
     assert all(len(ln) < 100 for ln in lines)
     assert any("f7" in ln and "leader_lost" in ln for ln in lines)
+
+
+def test_an_unreachable_slot_is_said_once_with_the_speed_it_needs():
+    st = Status(transport.Keys())
+    st.by_robot["outer"] = ControllerStatus("outer", "follower", "ok", note="safety,slot_unreachable", v_slot=1.54)
+    st.by_robot["inner"] = ControllerStatus("inner", "follower", "ok", note="safety")
+    assert st.unreachable_news() == [
+        "outer: slot unreachable (it moves faster than the robot may drive): it needs 1.54 m/s"
+    ]
+    assert st.unreachable_news() == []  # once

@@ -21,6 +21,7 @@ its status and stats, a log line at most every 5 s).  Every message it publishes
 
 from __future__ import annotations
 
+import math
 import sys
 
 from fleet import messages, transport
@@ -52,9 +53,12 @@ def status(
 ) -> ControllerStatus:
     """The follower's status after ``tick`` at ``now`` [s since the epoch] (``rejected``: messages it dropped)."""
     rec = tick.record
+    note = rec.note if rec else ""
+    # the speed the slot needs, said once by fleet up (bounded to what the contract's decoder accepts)
+    v_slot = min(math.hypot(rec.f1, rec.f2), messages.SPEED_MAX) if rec and "slot_unreachable" in note else None
     return ControllerStatus(
         name, "follower", tick.state, leader, now - start, rec.dist if rec else None, rec.e_theta if rec else None,
-        tick.v, tick.w, sched.rate_hz, sched.missed, sched.ticks, now, rejected,
+        tick.v, tick.w, sched.rate_hz, sched.missed, sched.ticks, now, rejected, None, note, v_slot,
     )  # fmt: skip
 
 
