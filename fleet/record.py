@@ -28,6 +28,7 @@ import zstandard
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from fleet import formation, messages
+from fleet.mcapbits import _U16, _U64, _string, _string_map  # shared with fleet.repair
 from fleet.model import follower_from_relative
 
 NAMESPACE = "fleet"
@@ -249,25 +250,6 @@ _MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA = 0x02, 0x04, 0x05, 0x06, 0x0C
 _REC = struct.Struct("<BQ")  # every record: opcode, body length
 _MSG = struct.Struct("<HIQ")  # a message body's start: channel id, sequence, log_time (then publish_time, data)
-_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
-
-
-def _string(buf: bytes, pos: int) -> tuple[str, int]:
-    (n,) = _U32.unpack_from(buf, pos)
-    pos += 4
-    if pos + n > len(buf):
-        raise ValueError("string past the end of its record")
-    return bytes(buf[pos : pos + n]).decode(), pos + n
-
-
-def _string_map(buf: bytes, pos: int) -> dict[str, str]:
-    (n,) = _U32.unpack_from(buf, pos)
-    pos += 4
-    end, out = pos + n, {}
-    while pos < end:
-        k, pos = _string(buf, pos)
-        out[k], pos = _string(buf, pos)
-    return out
 
 
 def _decompress(compression: str, data: memoryview, size: int) -> bytes | memoryview:

@@ -20,10 +20,11 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fleet.mcapbits import _U16, _U32, _U64, _string, _string_map
+
 _MAGIC = b"\x89MCAP0\r\n"
 _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _FOOTER, _METADATA = 0x03, 0x04, 0x05, 0x06, 0x02, 0x0C
 _REC = struct.Struct("<BQ")
-_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 
 
 @dataclass
@@ -41,23 +42,6 @@ class Salvage:
     from_cut_chunk: int = 0  # messages recovered from the chunk cut short
 
 
-def _string(b: bytes, p: int) -> tuple[str, int]:
-    (n,) = _U32.unpack_from(b, p)
-    if p + 4 + n > len(b):
-        raise ValueError("a string runs past its record")
-    return bytes(b[p + 4 : p + 4 + n]).decode(), p + 4 + n
-
-
-def _map(b: bytes, p: int) -> tuple[dict[str, str], int]:
-    (n,) = _U32.unpack_from(b, p)
-    p += 4
-    end, out = p + n, {}
-    while p < end:
-        k, p = _string(b, p)
-        out[k], p = _string(b, p)
-    return out, end
-
-
 def _record(s: Salvage, op: int, body: bytes) -> None:
     if op == _SCHEMA:
         (sid,) = _U16.unpack_from(body, 0)
@@ -69,7 +53,7 @@ def _record(s: Salvage, op: int, body: bytes) -> None:
         cid, sid = struct.unpack_from("<HH", body, 0)
         topic, p = _string(body, 4)
         enc, p = _string(body, p)
-        meta, _ = _map(body, p)
+        meta = _string_map(body, p)
         s.channels[cid] = (sid, topic, enc, meta)
     elif op == _MESSAGE:
         if len(body) < 22:
@@ -78,7 +62,7 @@ def _record(s: Salvage, op: int, body: bytes) -> None:
         s.messages.append((cid, seq, log_time, pub_time, bytes(body[22:])))
     elif op == _METADATA:
         name, p = _string(body, 0)
-        meta, _ = _map(body, p)
+        meta = _string_map(body, p)
         s.metadata.append((name, meta))
 
 
