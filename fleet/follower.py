@@ -127,7 +127,7 @@ def _join(note: str, flag: str) -> str:
     return f"{note},{flag}" if note else flag
 
 
-SLOT_AVG_S = 2.0  # [s] the slot speed's averaging time for slot_unreachable
+SLOT_AVG_S = 1.0  # [s] the averaging time of the slot's velocity for slot_unreachable
 
 
 def nearby(sp: safety.SafetyParams, now: float, x: float, y: float, poses: Sequence[PoseMsg]) -> list[safety.Neighbour]:
@@ -165,7 +165,8 @@ class FollowerCore:
     v_prev: float = 0.0
     w_prev: float = 0.0
     last_now: float | None = None
-    v_slot_avg: float = 0.0  # [m/s] the slot's speed |(f1, f2)|, averaged over SLOT_AVG_S
+    slot_vx_avg: float = 0.0  # [m/s; world ENU] the slot's velocity, averaged over SLOT_AVG_S
+    slot_vy_avg: float = 0.0
 
     def step(
         self,
@@ -224,9 +225,14 @@ class FollowerCore:
         v_max = self.limits.v_max
         if state == OK and v_max is not None:
             # A slot faster than v_max for a moment (a weaving leader swings it) is caught up later; one
-            # that stays faster (the outer slot of a fast circle) is not: flag the average over SLOT_AVG_S.
-            self.v_slot_avg += min(dt / SLOT_AVG_S, 1.0) * (math.hypot(o.f1, o.f2) - self.v_slot_avg)
-            if self.v_slot_avg > v_max * (1.0 + 1e-9) + 1e-12:
+            # that stays faster (the outer slot of a fast circle) is not: flag the speed of its velocity averaged
+            # over SLOT_AVG_S, in the world frame, so a slot that a chattering leader swings to and fro (fast,
+            # going nowhere) is not flagged.  (f1, f2) is the slot's velocity in the leader's axes, (19), (20).
+            a = min(dt / SLOT_AVG_S, 1.0)
+            c, s = math.cos(thl), math.sin(thl)
+            self.slot_vx_avg += a * (c * o.f1 - s * o.f2 - self.slot_vx_avg)
+            self.slot_vy_avg += a * (s * o.f1 + c * o.f2 - self.slot_vy_avg)
+            if math.hypot(self.slot_vx_avg, self.slot_vy_avg) > v_max * (1.0 + 1e-9) + 1e-12:
                 note = _join(note, safety.SLOT_UNREACHABLE)  # the slot moves faster than the robot may drive
         if truth is None:
             lx, ly, eth, ex, ey = st.lx, st.ly, st.e_theta, o.ex, o.ey

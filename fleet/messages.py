@@ -566,7 +566,7 @@ FORMATION_DESC = {
     "leader": "the leader's robot name",
     "law": "control law name",
     "state": "ok | leader_lost | upstream_lost | stale_pose | stopped",
-    "note": "comma-separated flags: the law's (eps when (42)'s eps rule fired, singular when a singularity was guarded, ref_stopped when the slot stood still) and the safety filter's (safety when it changed the speed, blocked when no safe speed reaches the slot, slot_unreachable when the slot moves faster than v_max, on average over 2 s)",
+    "note": "comma-separated flags: the law's (eps when (42)'s eps rule fired, singular when a singularity was guarded, ref_stopped when the slot stood still) and the safety filter's (safety when it changed the speed, blocked when no safe speed reaches the slot, slot_unreachable when the slot moves faster than v_max: its world velocity averaged over 1 s)",
     "lx": "follower x in the leader's body frame, eq. (1) [m]",
     "ly": "follower y in the leader's body frame, eq. (1) [m]",
     "lx_d": "desired lx, eq. (3) [m]",
