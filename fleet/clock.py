@@ -24,21 +24,61 @@ class Clock(Protocol):
         ...
 
 
+POLL_S = 0.05  # [s] the longest a wait goes without looking at the signal flag
+
+_interrupted = False
+
+
+def interrupt() -> None:
+    """Called by a signal handler: every ``WallClock`` wait ends within ``POLL_S``.
+
+    A plain assignment, on purpose: a handler runs in the main thread between two bytecodes, possibly
+    while that thread holds a ``threading`` lock (inside ``Event.wait``), so ``Event.set()`` there can
+    deadlock the process (it did: an agent that never stopped on SIGTERM)."""
+    global _interrupted
+    _interrupted = True
+
+
+class SignalFlag:
+    """A flag a signal handler may set (see ``interrupt``): ``set`` takes no lock; ``wait`` polls it."""
+
+    def __init__(self) -> None:
+        self.flag = False
+
+    def set(self) -> None:
+        self.flag = True
+
+    def is_set(self) -> bool:
+        return self.flag
+
+    def wait(self, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not self.flag:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            time.sleep(min(left, POLL_S))
+        return self.flag
+
+
 class WallClock:
-    """Real time: ``time.time()``; waits on an Event so a signal or a new sample can cut them short."""
+    """Real time: ``time.time()``; waits on an Event so a new sample can cut them short, and in slices of
+    ``POLL_S`` so a signal (``interrupt``) can too."""
 
     def now(self) -> float:
         return time.time()
 
     def sleep_until(self, t: float, wake: threading.Event | None = None) -> bool:
-        dt = t - time.time()
-        if wake is None:
-            if dt > 0:
-                time.sleep(dt)
-            return False
-        if dt <= 0:
-            return wake.is_set()
-        return wake.wait(dt)
+        while True:
+            dt = t - time.time()
+            if dt <= 0:
+                return wake.is_set() if wake is not None else False
+            if wake is None:
+                time.sleep(min(dt, POLL_S))
+            elif wake.wait(min(dt, POLL_S)):
+                return True
+            if _interrupted:
+                return True
 
 
 class FakeClock:

@@ -31,7 +31,6 @@ import json
 import signal
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +38,7 @@ from typing import Any
 
 from fleet import formation, messages, transport
 from fleet.cliutil import out_dir
-from fleet.clock import ns
+from fleet.clock import SignalFlag, ns
 
 STARTUP_TIMEOUT_S = 60.0
 START_DELAY_S = 0.3
@@ -304,7 +303,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         plan.append((transport.RUN, "foxglove_live"))
         expected.append((transport.RUN, "foxglove_live"))
 
-    stop = threading.Event()
+    stop = SignalFlag()  # set by the signal handler: no lock (fleet.clock.interrupt says why)
     why = {"signal": ""}
 
     def on_signal(signum: int, frame: object) -> None:
@@ -360,7 +359,7 @@ class _Fleet:
     conf: Any  # our own Zenoh config (the embedded router)
     agents: list[Agent]  # started here
     expected: list[tuple[str, str]]  # (robot or _run, kind): every token to wait for, here or elsewhere
-    stop: threading.Event  # set by SIGINT/SIGTERM
+    stop: SignalFlag  # set by SIGINT/SIGTERM
     why: dict[str, str]  # {"signal": name of the signal that set ``stop``}
     tty: bool  # a live table, or plain lines
     listen: list[str] | None  # the router's endpoints as given (for the start line)

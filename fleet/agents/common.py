@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 from fleet import messages, transport
-from fleet.clock import Clock, WallClock, ns
+from fleet.clock import Clock, WallClock, interrupt, ns
 from fleet.scenario import Scenario
 
 KINDS = ("sim_robot", "mavlink_bridge", "leader", "follower", "recorder", "foxglove_live")
@@ -200,9 +200,10 @@ class Runtime:
         sys.setswitchinterval(GIL_SWITCH_S)
 
     def _on_signal(self, signum: int, frame: object) -> None:
+        # Flags only: no lock may be taken in a signal handler (clock.interrupt says why); waits poll them.
         self.stopping = True
         self.why = signal.Signals(signum).name
-        self.wake.set()
+        interrupt()
 
     def _on_stop(self, sample: Any) -> None:
         try:
