@@ -137,8 +137,8 @@ def _guard(item: pytest.Item) -> pytest.MonkeyPatch:
     return mp
 
 
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_setup(item):
+def _guarded(item):
+    """Around a unit test's setup and call: what it may not start is refused (``_guard``)."""
     mp = _guard(item) if item.get_closest_marker("unit") else None
     try:
         yield
@@ -147,14 +147,8 @@ def pytest_runtest_setup(item):
             mp.undo()
 
 
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_call(item):
-    mp = _guard(item) if item.get_closest_marker("unit") else None
-    try:
-        yield
-    finally:
-        if mp is not None:
-            mp.undo()
+pytest_runtest_setup = pytest.hookimpl(hookwrapper=True)(_guarded)
+pytest_runtest_call = pytest.hookimpl(hookwrapper=True)(_guarded)
 
 
 # --------------------------------------------------------------------------- fixtures
