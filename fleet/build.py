@@ -7,7 +7,7 @@ The law comes from ``control.LAWS``, the one registry of law names.
 
 from __future__ import annotations
 
-from fleet import control, formation, motion, offset, safety
+from fleet import chain, control, formation, motion, offset, safety
 from fleet.follower import FollowerCore, LeaderCore
 from fleet.model import follower_from_relative, wrap_angle
 from fleet.scenario import ConstantMotionCfg, ControlCfg, OffsetCfg, Scenario, SegmentsMotionCfg
@@ -86,6 +86,19 @@ def build_follower(sc: Scenario, name: str, start: float, period: float) -> Foll
     if r.leader is None or r.offset is None:
         raise ValueError(f"robot {name!r} is a root, not a follower")
     ctl = sc.control_of(name)
+    fm = sc.formation_of(name)
+    # the path from the root down to this follower: [root, ..., leader, name]
+    path = [name]
+    while (up := sc.robot(path[-1]).leader) is not None:
+        path.append(up)
+    path.reverse()
+    offs = {n: build_offset(sc.robot(n).offset) for n in path[1:]}  # type: ignore[arg-type]
+
+    def composed(frm: int) -> offset.OffsetProfile:
+        """The offsets from path[frm] down to this follower, composed (``chain.compose``)."""
+        return chain.compose([offs[n] for n in path[frm + 1 :]])
+
+    ancestors = tuple((path[i], composed(i)) for i in range(len(path) - 3, -1, -1))
     return FollowerCore(
         build_law(ctl),
         build_limits(ctl),
@@ -96,6 +109,12 @@ def build_follower(sc: Scenario, name: str, start: float, period: float) -> Foll
         sc.fleet.latency_compensation,
         leader=r.leader,
         safe=build_safety(sc, name, period),
+        mode=fm.reference,
+        blend=fm.blend,
+        leader_is_root=len(path) == 2,
+        root=path[0],
+        root_offset=composed(0),
+        ancestors=ancestors if fm.on_leader_lost == "reattach" else (),
     )
 
 

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from fleet import safety
+from fleet import chain, safety
 from fleet.control import ControlLaw, LawOut, Limits
 from fleet.messages import (
     LEADER_LOST,
@@ -51,13 +51,15 @@ __all__ = ["LEADER_LOST", "OK", "STALE_POSE", "STOPPED", "UPSTREAM_LOST", "Follo
 
 
 class Tick(NamedTuple):
-    """One control instant's output: the command [m/s, rad/s], the state, and the formation record
-    (None when a pose is missing)."""
+    """One control instant's output: the command [m/s, rad/s], the state, the formation record
+    (None when a pose is missing), and the follower's own reference (``chain.slot_of``: its slot as a
+    unicycle state at ``now``, for its followers; None when it is not ``ok``)."""
 
     v: float
     w: float
     state: str
     record: FormationRecord | None
+    ref: PoseMsg | None = None
 
 
 class Step(NamedTuple):
@@ -112,6 +114,13 @@ def control_step(
     return _new(Step, (lx, ly, eth, o, f, m.where(good, v, 0.0), m.where(good, w, 0.0)))
 
 
+def fresh(p: PoseMsg | None, now: float, stale_after: float) -> bool:
+    return p is not None and now - p.stamp <= stale_after
+
+
+REATTACHED = "reattached"  # the note's flag while the slot is placed on a robot above a lost leader
+
+
 def extrapolate(p: PoseMsg, now: float) -> tuple[float, float, float]:
     """The pose moved along its unicycle arc from its stamp to ``now`` with its own (v, w)."""
     dt = now - p.stamp
@@ -162,6 +171,14 @@ class FollowerCore:
     latency_compensation: bool = True
     leader: str = ""
     safe: safety.SafetyParams | None = None  # the safety filter (None: off, as in the paper's cases)
+    mode: str = "pose"  # formation.reference: what the slot is placed on (fleet.chain)
+    blend: float = 0.3  # blend mode: how far from the leader's reference toward its pose
+    leader_is_root: bool = True  # a root's reference is its pose: every mode is pose
+    root: str = ""  # root mode: the root's name and the offsets from it composed (chain.compose)
+    root_offset: OffsetProfile | None = None
+    # on_leader_lost = reattach: the robots above the leader, nearest first, each with the offsets from it
+    # to this follower composed; empty: stop (the default)
+    ancestors: tuple[tuple[str, OffsetProfile], ...] = ()
     v_prev: float = 0.0
     w_prev: float = 0.0
     last_now: float | None = None
@@ -177,24 +194,46 @@ class FollowerCore:
         upstream_ok: bool = True,
         truth: tuple[PoseMsg, PoseMsg] | None = None,
         neighbours: Sequence[PoseMsg] = (),
+        ref: PoseMsg | None = None,
+        root: PoseMsg | None = None,
+        above: Sequence[tuple[PoseMsg | None, bool, bool]] = (),
     ) -> Tick:
         """The tick at ``now``; ``truth`` (the simulator's true leader and own poses at ``now``), when the
         poses given are measured ones, makes the record carry the true errors (eq. 1, 26) while the law
         acts on what was measured.  ``neighbours``: the latest pose of every other robot the follower
-        hears (its leader included), for the safety filter."""
+        hears (its leader included), for the safety filter.  ``ref``: the leader's latest reference
+        (reference and blend modes), ``root``: the root's latest pose (root mode); either stale or
+        missing, the slot is placed on the leader's pose.  ``above``: for reattach, per robot of
+        ``ancestors`` (pose, alive, its controller ``ok``)."""
         dt = self.period if self.last_now is None else min(max(now - self.last_now, 0.0), 2.0 * self.period)
         self.last_now = now
-        if own is None or now - own.stamp > self.stale_after:
+        stale_after = self.stale_after
+        src, off_p, anchor, source, flag = leader, self.offset, self.leader, "pose", ""
+        if own is None or now - own.stamp > stale_after:
             state = STALE_POSE
-        elif leader is None or now - leader.stamp > self.stale_after or not leader_alive:
+        elif not fresh(leader, now, stale_after) or not leader_alive:
             state = LEADER_LOST
+            # reattach: the nearest live robot above the lost leader, with the offsets in between composed
+            for (name, prof), (p, alive, up_ok) in zip(self.ancestors, above, strict=False):
+                if alive and fresh(p, now, stale_after):
+                    src, off_p, anchor, flag = p, prof, name, REATTACHED
+                    state = OK if up_ok else UPSTREAM_LOST
+                    break
         elif not upstream_ok:
             state = UPSTREAM_LOST
         else:
             state = OK
-        if leader is None or own is None:
+        if not flag and state in (OK, UPSTREAM_LOST) and not self.leader_is_root and self.mode != "pose":
+            mode = self.mode
+            if mode == "root" and fresh(root, now, stale_after):
+                src, off_p, anchor, source = root, self.root_offset or self.offset, self.root, "root"
+            elif mode in ("reference", "blend") and fresh(ref, now, stale_after) and src is not None:
+                source = mode
+                src = ref if mode == "reference" else self._blend(now, ref, src)  # type: ignore[arg-type]
+        if src is None or own is None:
             self.v_prev = self.w_prev = 0.0
             return Tick(0.0, 0.0, state, None)
+        leader = src
         if state == OK and self.latency_compensation and (leader.stamp < now or own.stamp < now):
             xl, yl, thl = extrapolate(leader, now)
             own_xyt = extrapolate(own, now)
@@ -202,7 +241,7 @@ class FollowerCore:
             xl, yl, thl = leader.x, leader.y, leader.theta
             own_xyt = (own.x, own.y, own.theta)
         t = now - self.start
-        off = self.offset.at(t)
+        off = off_p.at(t)
         law = self.law
         sp = self.safe
         nbs = nearby(sp, now, own_xyt[0], own_xyt[1], neighbours) if sp is not None else []
@@ -216,6 +255,8 @@ class FollowerCore:
         o = st.law
         f = st.safe
         note = law.flag_note if o.flag else ""
+        if flag:
+            note = _join(note, flag)
         if f is None:
             v_safe, w_safe, d_min = o.v, o.w, -1.0
         else:
@@ -234,16 +275,26 @@ class FollowerCore:
             self.slot_vy_avg += a * (s * o.f1 + c * o.f2 - self.slot_vy_avg)
             if math.hypot(self.slot_vx_avg, self.slot_vy_avg) > v_max * (1.0 + 1e-9) + 1e-12:
                 note = _join(note, safety.SLOT_UNREACHABLE)  # the slot moves faster than the robot may drive
-        if truth is None:
+        if truth is None or source != "pose" or flag:  # the truth is the leader's pose: only for that source
             lx, ly, eth, ex, ey = st.lx, st.ly, st.e_theta, o.ex, o.ey
         else:
             lt, ot = truth
             lx, ly, eth = relative_coordinates(lt.x, lt.y, lt.theta, ot.x, ot.y, ot.theta)
             ex, ey = off.lx_d - lx, off.ly_d - ly
         rec = formation_record(
-            t, lx, ly, off, ex, ey, eth, o, v_safe, w_safe, v, w, d_min, self.leader, law.name, state, note
+            t, lx, ly, off, ex, ey, eth, o, v_safe, w_safe, v, w, d_min, anchor, law.name, state, note, source
         )
-        return _new(Tick, (v, w, state, rec))
+        if state != OK:
+            return _new(Tick, (v, w, state, rec, None))
+        xs, ys, ths, vs, ws = chain.slot_of(ScalarOps, xl, yl, thl, leader.v, leader.w, off)
+        return _new(Tick, (v, w, state, rec, _new(PoseMsg, (t, xs, ys, ths, vs, ws, now))))
+
+    def _blend(self, now: float, ref: PoseMsg, pose: PoseMsg) -> PoseMsg:
+        """The blend source at ``now``: both moved to ``now`` first (they are stamped apart)."""
+        a = (*extrapolate(ref, now), ref.v, ref.w)
+        b = (*extrapolate(pose, now), pose.v, pose.w)
+        x, y, th, v, w = chain.blend_source(ScalarOps, self.blend, a, b)
+        return _new(PoseMsg, (now - self.start, x, y, th, v, w, now))
 
 
 @dataclass(slots=True)

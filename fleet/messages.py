@@ -277,10 +277,11 @@ class FormationRecord(NamedTuple):
     law: str
     state: str
     note: str
+    source: str = "pose"
 
 
 FORMATION_FIELDS: tuple[str, ...] = FormationRecord._fields
-FORMATION_TEXT = ("leader", "law", "state", "note")
+FORMATION_TEXT = ("leader", "law", "state", "note", "source")
 FORMATION_NUMERIC: tuple[str, ...] = tuple(k for k in FORMATION_FIELDS if k not in FORMATION_TEXT)
 
 
@@ -305,6 +306,7 @@ def formation_record(
     law: str,
     state: str,
     note: str,
+    source: str = "pose",
 ) -> FormationRecord:
     """The one builder: from eq. (1)'s (lx, ly) and e_theta, the desired offset ``off``
     (``offset.DesiredOffset``, eqs. 3-5), the errors ``ex``, ``ey``, the law's output ``law_out``
@@ -314,6 +316,7 @@ def formation_record(
     return _new(FormationRecord, (
         t, lx, ly, off.lx_d, off.ly_d, off.l, off.phi, ex, ey, math.hypot(ex, ey), e_theta, V, law_out.beta,
         law_out.f1, law_out.f2, law_out.v, law_out.w, v_safe, w_safe, v_cmd, w_cmd, d_min, leader, law, state, note,
+        source,
     ))  # fmt: skip
 
 
@@ -346,7 +349,14 @@ def decode_formation_seq(data: bytes | str) -> tuple[FormationRecord, int | None
 def _formation(d: dict[str, Any]) -> FormationRecord:
     nums = [_num(d, k) for k in FORMATION_NUMERIC]
     return FormationRecord._make(
-        [*nums, _str(d, "leader"), _str(d, "law", ""), _str(d, "state", "ok"), _str(d, "note", "")]
+        [
+            *nums,
+            _str(d, "leader"),
+            _str(d, "law", ""),
+            _str(d, "state", "ok"),
+            _str(d, "note", ""),
+            _str(d, "source", "pose"),
+        ]
     )
 
 
@@ -563,10 +573,11 @@ POSE_SCHEMA: dict[str, Any] = {
 
 FORMATION_DESC = {
     "t": "time [s]",
-    "leader": "the leader's robot name",
+    "leader": "the robot the slot is placed on: the leader, the root (source root), or the robot above a lost leader (reattached)",
     "law": "control law name",
     "state": "ok | leader_lost | upstream_lost | stale_pose | stopped",
-    "note": "comma-separated flags: the law's (eps when (42)'s eps rule fired, singular when a singularity was guarded, ref_stopped when the slot stood still) and the safety filter's (safety when it changed the speed, blocked when no safe speed reaches the slot, slot_unreachable when the slot moves faster than v_max: its world velocity averaged over 1 s)",
+    "note": "comma-separated flags: the law's (eps when (42)'s eps rule fired, singular when a singularity was guarded, ref_stopped when the slot stood still) and the safety filter's (safety when it changed the speed, blocked when no safe speed reaches the slot, slot_unreachable when the slot moves faster than v_max: its world velocity averaged over 1 s), and reattached when the slot is placed on a robot above a lost leader",
+    "source": "what the slot is placed on (formation.reference, docs/chains.md): pose (the leader's measured pose), reference (the leader's own reference), root (the root's pose through the composed offsets), blend (between the leader's reference and its pose); a follower whose reference or root is stale says pose",
     "lx": "follower x in the leader's body frame, eq. (1) [m]",
     "ly": "follower y in the leader's body frame, eq. (1) [m]",
     "lx_d": "desired lx, eq. (3) [m]",

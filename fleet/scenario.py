@@ -430,6 +430,29 @@ class SafetyCfg(_Strict):
     )
 
 
+class FormationCfg(_Strict):
+    """Where a follower's slot is placed and what it does when its leader is lost (``fleet.chain``,
+    docs/chains.md).  A scenario-wide section, and a per-follower one that overrides it key by key."""
+
+    reference: Literal["pose", "reference", "root", "blend"] = Field(
+        "pose",
+        description="the slot is placed on: the leader's measured pose (pose, the paper), the leader's own "
+        "reference (reference: the pose it would have on its slot), the root's pose through the composed "
+        "offsets (root), or between the leader's reference and its pose (blend)",
+    )
+    blend: Annotated[float, BeforeValidator(_number), Field(ge=0.0, le=1.0)] = Field(
+        0.3,
+        description="blend only: how far from the leader's reference toward its pose the slot is placed "
+        "(0 = reference, 1 = pose); the share of the leader's error that enters this follower's slot",
+    )
+    on_leader_lost: Literal["stop", "reattach"] = Field(
+        "stop",
+        description="stop: the follower and its subtree stop when its leader is lost; reattach: it follows "
+        "the nearest live robot above its leader with the offsets in between composed, and rejoins its "
+        "leader when it is back",
+    )
+
+
 class RobotCfg(_Strict):
     """One robot: a root (with ``motion``) or a follower (with ``leader`` and ``offset``)."""
 
@@ -446,6 +469,9 @@ class RobotCfg(_Strict):
         None, description="followers only: overrides the scenario's control, key by key (see Scenario.control_of)"
     )
     safety: SafetyCfg | None = Field(None, description="overrides the scenario's safety section, key by key")
+    formation: FormationCfg | None = Field(
+        None, description="followers only: overrides the scenario's formation section, key by key"
+    )
     backend: Backend | None = Field(
         None,
         description="what moves this robot: sim (sim_robot) or mavlink (an ArduPilot rover); default: the scenario's",
@@ -457,7 +483,7 @@ class RobotCfg(_Strict):
     @model_validator(mode="after")
     def _roles(self) -> RobotCfg:
         if self.leader is None:
-            for f in ("offset", "initial_relative", "control"):
+            for f in ("offset", "initial_relative", "control", "formation"):
                 if getattr(self, f) is not None:
                     raise ValueError(f"'{f}' applies only to a follower (a robot with a leader)")
         else:
@@ -549,6 +575,7 @@ class Scenario(_Strict):
     )
     control: ControlCfg = ControlCfg()
     safety: SafetyCfg = SafetyCfg()
+    formation: FormationCfg = FormationCfg()
     fleet: FleetCfg = FleetCfg()
     robots: list[RobotCfg] = Field(min_length=1, max_length=MAX_ROBOTS)
     measurement: MeasurementCfg | None = Field(None, description="noise, delay, drops on what followers see")
@@ -596,6 +623,13 @@ class Scenario(_Strict):
         if r.control is None:
             return self.control
         return self.control.model_copy(update={k: getattr(r.control, k) for k in r.control.model_fields_set})
+
+    def formation_of(self, name: str) -> FormationCfg:
+        """A follower's formation section: the scenario's, with the keys its own ``formation:`` sets in their place."""
+        r = self.robot(name)
+        if r.formation is None:
+            return self.formation
+        return self.formation.model_copy(update={k: getattr(r.formation, k) for k in r.formation.model_fields_set})
 
     def safety_of(self, name: str) -> SafetyCfg:
         """A follower's safety section: the scenario's, with the keys its own ``safety:`` sets put in their place."""

@@ -62,7 +62,9 @@ class _Robot:
     root: LeaderCore | None = None
     core: FollowerCore | None = None
     lead: _Robot | None = None
+    top: _Robot | None = None  # its root (root mode places its slot on the root's pose)
     msg: PoseMsg | None = None  # its pose message at the current instant, with the (v, w) it applies
+    ref: PoseMsg | None = None  # a follower's reference at the current instant (``Tick.ref``), for its followers
 
 
 @dataclass
@@ -106,6 +108,7 @@ class Simulator:
                 # The follower process's tick, at the simulator's step: period = dt for rate limits.
                 r.core = build_follower(sc, name, 0.0, self.dt)
                 r.lead = by_name[cfg.leader]
+                r.top = by_name[r.core.root]
             by_name[name] = r
             self.robots.append(r)
         m = sc.measurement
@@ -186,13 +189,18 @@ class Simulator:
                 assert lead is not None and lead.msg is not None and core is not None and own is not None and s
                 # The safety filter hears every other robot (true poses, also under `measurement:`).
                 nbs = [o.msg for o in robots if o is not r and o.msg is not None] if core.safe else []
+                # A reference arrives as it was computed this instant (leaders first), without measurement effects.
+                top = r.top.msg if core.mode == "root" and r.top is not None else None
                 if meas is None:
-                    tick = core.step(t, lead.msg, own, neighbours=nbs)
+                    tick = core.step(t, lead.msg, own, neighbours=nbs, ref=lead.ref, root=top)
                 else:
                     # The tick acts on what the follower sees; the record keeps the true errors.
                     seen_l = PoseMsg(*meas.receive(r.name, lead.name))
                     seen_o = PoseMsg(*meas.receive(r.name, r.name))
-                    tick = core.step(t, seen_l, seen_o, truth=(lead.msg, own), neighbours=nbs)
+                    if top is not None and r.top is not None:
+                        top = PoseMsg(*meas.receive(r.name, r.top.name))
+                    tick = core.step(t, seen_l, seen_o, truth=(lead.msg, own), neighbours=nbs, ref=lead.ref, root=top)
+                r.ref = tick.ref
                 rec = tick.record
                 assert rec is not None  # the simulator always has both poses
                 v, w = tick.v, tick.w

@@ -1,0 +1,97 @@
+"""Where a follower's slot is placed in a chain or tree (docs/chains.md), without I/O or a clock.
+
+A follower's law (eq. 1 onwards) acts on a *source*: a unicycle state (x, y, theta, v, w) [m, m,
+rad, m/s, rad/s; world ENU] on which its desired offset (3)-(5) places its slot.  The paper's
+source is the leader's measured pose; ``formation.reference`` chooses, per follower:
+
+- ``pose``: the leader's measured pose and (v, w) (the paper; every lag of the leader moves the slot);
+- ``reference``: the leader's own *reference*, the pose and velocity the leader would have if it
+  held its own slot exactly (``slot_of`` of the leader's source and offset; a root's reference is
+  its pose).  A chain then composes references, not errors: no follower's error enters another's slot;
+- ``root``: the root's pose with the offsets of the tree composed (``compose``): the formation as a
+  rigid body in the root's frame (a virtual structure);
+- ``blend``: the point between the leader's reference and its pose, ``blend`` of the way to the pose
+  (``blend_source``): the leader's error enters the slot scaled by ``blend``.
+
+``slot_of`` is the slot of (19), (20) as a virtual unicycle (``control.slot_reference``): what a
+follower publishes as its own reference.  Every function runs on floats or arrays (``fleet.ops``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from fleet.control import slot_reference
+from fleet.offset import DesiredOffset, OffsetProfile
+
+MODES = ("pose", "reference", "root", "blend")
+V_STOP = 1e-3  # [m/s] below this the slot stands still and keeps its leader's heading (no bearing to take)
+
+
+def slot_of(m: Any, x: Any, y: Any, th: Any, v: Any, w: Any, off: DesiredOffset) -> tuple[Any, Any, Any, Any, Any]:
+    """The slot that ``off`` places on the source (x, y, th, v, w), as a unicycle state.
+
+    Position s = p + R(th) (l_x^d, l_y^d) (the inverse of eq. 1 at the desired offset); heading
+    th + psi_r, speed v_r and turn rate w + psi_r' of the slot's motion (19), (20) (``slot_reference``:
+    the source's acceleration taken as 0).  This is exactly the state a follower holding its slot
+    has, so a follower of this one can place its own slot on it.
+    """
+    s, c = m.sin(th), m.cos(th)
+    xs = x + off.lx_d * c - off.ly_d * s
+    ys = y + off.lx_d * s + off.ly_d * c
+    _f1, _f2, v_r, cr, sr, psi_dot = slot_reference(m, v, w, off, V_STOP)
+    return xs, ys, m.wrap(th + m.atan2(sr, cr)), v_r, w + psi_dot
+
+
+def blend_source(m: Any, lam: float, ref: tuple[Any, ...], pose: tuple[Any, ...]) -> tuple[Any, Any, Any, Any, Any]:
+    """``lam`` of the way from the reference (x, y, th, v, w) to the pose: positions, speeds and turn
+    rates linearly, the heading along the shorter arc.  lam = 0 is ``reference``, 1 is ``pose``."""
+    xr, yr, thr, vr, wr = ref
+    xp, yp, thp, vp, wp = pose
+    return (
+        xr + lam * (xp - xr),
+        yr + lam * (yp - yr),
+        m.wrap(thr + lam * m.wrap(thp - thr)),
+        vr + lam * (vp - vr),
+        wr + lam * (wp - wr),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ComposedOffset:
+    """The offsets of a path in the tree, root side first, summed in one frame: the offset of the last
+    robot from the first when every robot in between holds the first's heading (a rigid formation).
+
+    Exact on straights and at rest; in a turn, a robot in between that holds its slot turns its heading
+    along its slot's motion (``slot_of``), which this ignores: ``root`` mode is a virtual structure.
+    l^d' and phi^d' come from the summed Cartesian rates (4), (5); the second derivatives that
+    ``slot_reference`` takes from a constant-rate profile are exact only when every part is constant.
+    """
+
+    parts: tuple[OffsetProfile, ...]
+
+    def polar(self, t: float) -> tuple[float, float, float, float]:
+        d = self.at(t)
+        return d.l, d.l_dot, d.phi, d.phi_dot
+
+    def at(self, t: float) -> DesiredOffset:
+        lx = ly = lxd = lyd = 0.0
+        for p in self.parts:
+            o = p.at(t)
+            lx += o.lx_d
+            ly += o.ly_d
+            lxd += o.lx_d_dot
+            lyd += o.ly_d_dot
+        r2 = lx * lx + ly * ly
+        r = math.sqrt(r2)
+        l_dot = (lx * lxd + ly * lyd) / r if r > 0.0 else 0.0
+        phi_dot = (lx * lyd - ly * lxd) / r2 if r2 > 0.0 else 0.0
+        return DesiredOffset(r, l_dot, math.atan2(ly, lx), phi_dot, lx, ly, lxd, lyd)
+
+
+def compose(parts: Sequence[OffsetProfile]) -> OffsetProfile:
+    """One offset for a path of offsets (root side first); a single one is returned as it is."""
+    return parts[0] if len(parts) == 1 else ComposedOffset(tuple(parts))
