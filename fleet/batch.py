@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from fleet import formation, safety
+from fleet import chain, formation, safety
 from fleet.build import build_follower, build_leader, build_motion, initial_poses
 from fleet.follower import FollowerCore, LeaderCore, control_step
 from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
@@ -113,7 +113,7 @@ class _B:
     """One robot in the batch: pose, sin/cos of its heading and applied (v, w), floats (a root without a
     filter) or arrays over samples; a follower's tick (``core``) or a root's (``motion``, ``root``)."""
 
-    __slots__ = ("c", "core", "flag", "lead", "motion", "name", "root", "s", "th", "v", "w", "x", "y")
+    __slots__ = ("c", "core", "flag", "lead", "motion", "name", "ref", "root", "s", "th", "top", "v", "w", "x", "y")
     c: Any
     s: Any
     th: Any
@@ -128,6 +128,8 @@ class _B:
 
     def __init__(self, name: str) -> None:
         self.name = name
+        self.ref: tuple[Any, ...] | None = None  # a follower's reference after its step (chain.slot_of)
+        self.top: _B | None = None  # its root
         self.lead: _B | None = None
 
 
@@ -209,6 +211,7 @@ def _run(
             lead = by[cfg.leader]
             b.motion = None
             b.core, b.lead = build_follower(sc, name, 0.0, dt), lead
+            b.top = by[b.core.root]
             if name in ic.rel:
                 lx, ly, eth = ic.rel[name]
             else:  # a follower without random start keeps the scenario's start relative to its leader
@@ -278,11 +281,22 @@ def _run(
                 if core.safe is not None
                 else []
             )  # every other robot, exactly known (as in fleet sim)
+            # where the slot is placed (fleet.chain, as FollowerCore.step; every pose is known, nothing is stale)
+            src: tuple[Any, ...] = (lead.x, lead.y, lead.th, lead.v, lead.w)
+            off = core.offset.at(t)
+            mode = "pose" if core.leader_is_root else core.mode
+            if mode == "root" and b.top is not None and core.root_offset is not None:
+                top = b.top
+                src, off = (top.x, top.y, top.th, top.v, top.w), core.root_offset.at(t)
+            elif mode in ("reference", "blend") and lead.ref is not None:
+                src = lead.ref if mode == "reference" else chain.blend_source(NumpyOps, core.blend, lead.ref, src)
+            xl, yl, thl, vl, wl = src
+            sl, cl = (lead.s, lead.c) if mode == "pose" else (np.sin(thl), np.cos(thl))
             st = control_step(
-                NumpyOps, core.law, core.limits, core.offset.at(t),
-                (lead.x, lead.y, lead.s, lead.c, lead.th, lead.v, lead.w), (b.x, b.y, b.th),
+                NumpyOps, core.law, core.limits, off, (xl, yl, sl, cl, thl, vl, wl), (b.x, b.y, b.th),
                 b.v, b.w, dt, core.safe, nbs,
             )  # fmt: skip
+            b.ref = chain.slot_of(NumpyOps, xl, yl, thl, vl, wl, off)
             b.v, b.w = st.v, st.w
             lx, ly, eth = st.lx, st.ly, st.e_theta
             ex, ey, flag = st.law.ex, st.law.ey, st.law.flag

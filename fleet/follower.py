@@ -213,16 +213,17 @@ class FollowerCore:
             state = STALE_POSE
         elif not fresh(leader, now, stale_after) or not leader_alive:
             state = LEADER_LOST
-            # reattach: the nearest live robot above the lost leader, with the offsets in between composed
-            for (name, prof), (p, alive, up_ok) in zip(self.ancestors, above, strict=False):
-                if alive and fresh(p, now, stale_after):
-                    src, off_p, anchor, flag = p, prof, name, REATTACHED
-                    state = OK if up_ok else UPSTREAM_LOST
-                    break
         elif not upstream_ok:
             state = UPSTREAM_LOST
         else:
             state = OK
+        if state in (LEADER_LOST, UPSTREAM_LOST):
+            # reattach: the nearest robot above that can be followed (live, fresh, its controller ok; a root's
+            # "ok" is its own), with the offsets in between composed; none (the root lost too): the failsafe
+            for (name, prof), (p, alive, up_ok) in zip(self.ancestors, above, strict=False):
+                if alive and up_ok and fresh(p, now, stale_after):
+                    src, off_p, anchor, flag, state = p, prof, name, REATTACHED, OK
+                    break
         if not flag and state in (OK, UPSTREAM_LOST) and not self.leader_is_root and self.mode != "pose":
             mode = self.mode
             if mode == "root" and fresh(root, now, stale_after):

@@ -50,6 +50,10 @@ class Keys:
     def status(self, robot: str) -> str:
         return f"{self.ns}/{robot}/status"
 
+    def reference(self, robot: str) -> str:
+        """A follower's reference: its slot as a unicycle state (``fleet.chain.slot_of``), a pose payload."""
+        return f"{self.ns}/{robot}/reference"
+
     def robot_status(self, robot: str) -> str:
         """A robot agent's own state (a bridge's link, arming, takeover), beside the controller's ``status``."""
         return f"{self.ns}/{robot}/status/robot"

@@ -28,7 +28,7 @@ from fleet import messages, transport
 from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli, robot_kinds, zero_commands
 from fleet.build import build_follower
 from fleet.clock import ns
-from fleet.follower import OK, STOPPED, FollowerCore, Tick
+from fleet.follower import OK, REATTACHED, STOPPED, FollowerCore, Tick
 from fleet.messages import ControllerStatus, PoseMsg
 from fleet.schedule import FollowerSchedule, StatusEvery
 
@@ -75,7 +75,7 @@ def main(cfg: AgentConfig) -> int:
     lead = transport.Latest(messages.decode_pose, clock.now, rt.wake, rej, keys.pose(leader))
     own = transport.Latest(messages.decode_pose, clock.now, None, rej, keys.pose(name))
     lstatus = transport.Latest(messages.decode_status, clock.now, None, rej, keys.status(leader))
-    cmd_seq, form_seq, st_seq = Seq(), Seq(), Seq()
+    cmd_seq, form_seq, st_seq, ref_seq = Seq(), Seq(), Seq(), Seq()
     alive = transport.AliveWatch(keys)
     need = robot_kinds(sc, leader)
     status_timeout = max(1.0, 3.0 / fc.status_rate_hz)
@@ -83,6 +83,22 @@ def main(cfg: AgentConfig) -> int:
     sched = FollowerSchedule(0.0, period)
     hop_in_ms: list[float] = []  # leader pose stamp -> its arrival here [ms]
     react_ms: list[float] = []  # its arrival -> the cmd_vel put [ms]
+    # Where the slot is placed (docs/chains.md): the leader's reference, the root's pose, and for reattach
+    # every robot above the leader (pose, controller status, liveliness), nearest first.
+    core0 = build_follower(sc, name, 0.0, period)
+    wants_ref = core0.mode in ("reference", "blend") and not core0.leader_is_root
+    ref = transport.Latest(messages.decode_pose, clock.now, None, rej, keys.reference(leader))
+    top = transport.Latest(messages.decode_pose, clock.now, None, rej, keys.pose(core0.root))
+    wants_root = core0.mode == "root" and not core0.leader_is_root
+    above = [
+        (
+            a,
+            transport.Latest(messages.decode_pose, clock.now, rt.wake, rej, keys.pose(a)),
+            transport.Latest(messages.decode_status, clock.now, None, rej, keys.status(a)),
+            robot_kinds(sc, a),
+        )
+        for a, _ in core0.ancestors
+    ]
     # With the safety filter on, every other robot's pose too, read by the loop (docs/safety.md: the cost).
     safe = sc.safety_of(name).enabled
     others = [r.name for r in sc.robots if r.name not in (leader, name)] if safe else []
@@ -94,7 +110,16 @@ def main(cfg: AgentConfig) -> int:
             rt.undeclare_at_exit(sub)
         rt.undeclare_at_exit(s.declare_subscriber(keys.status(leader), lstatus))
         rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.alive_of(leader), alive, history=True))
+        if wants_ref:
+            rt.undeclare_at_exit(s.declare_subscriber(keys.reference(leader), ref))
+        if wants_root:
+            rt.undeclare_at_exit(s.declare_subscriber(keys.pose(core0.root), top))
+        for a, apose, astatus, _ in above:
+            rt.undeclare_at_exit(s.declare_subscriber(keys.pose(a), apose))
+            rt.undeclare_at_exit(s.declare_subscriber(keys.status(a), astatus))
+            rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.alive_of(a), alive, history=True))
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
+        ref_pub = s.declare_publisher(keys.reference(name), express=True)
         form_pub = s.declare_publisher(keys.formation(name))
         st_pub = s.declare_publisher(keys.status(name))
         rt.on_exit(ExitStep.STOP_ROBOT, lambda: zero_commands(cmd_pub, clock, cmd_seq))
@@ -126,9 +151,15 @@ def main(cfg: AgentConfig) -> int:
         sched = FollowerSchedule(start, period)
         every = StatusEvery(1.0 / fc.status_rate_hz)
         clock.sleep_until(start)
-        seen = lead.count
+
+        def trigger() -> int:
+            """What a tick answers: a new leader pose, or, while reattached, a new pose of a robot above."""
+            return lead.count + sum(a[1].count for a in above) if reattached else lead.count
+
+        reattached = False
+        seen = trigger()
         while rt.check():
-            deadline = sched.deadline(new_pose=lead.count != seen)
+            deadline = sched.deadline(new_pose=trigger() != seen)
             if clock.now() < deadline:
                 clock.sleep_until(deadline, rt.wake)
                 rt.wake.clear()
@@ -137,13 +168,15 @@ def main(cfg: AgentConfig) -> int:
                 break
             # ---- hot path: the new leader pose -> cmd_vel; nothing that can wait comes before the put
             now = clock.now()
-            fresh = lead.count != seen
-            seen = lead.count
+            fresh = trigger() != seen
+            seen = trigger()
             lp = lead.value
             nbs = ([lp] if lp is not None else []) + book.others() if safe else ()
             tick = core.step(
-                now, lp, own.value, alive.has(leader, need), upstream_ok(lstatus, now, status_timeout), neighbours=nbs
-            )
+                now, lp, own.value, alive.has(leader, need), upstream_ok(lstatus, now, status_timeout), neighbours=nbs,
+                ref=ref.value if wants_ref else None, root=top.value if wants_root else None,
+                above=[(ap.value, alive.has(a, k), upstream_ok(ast, now, status_timeout)) for a, ap, ast, k in above],
+            )  # fmt: skip
             if lp is None and tick.record is None:
                 tick = tick._replace(state=messages.WAITING)
             if rt.run_stopped:
@@ -152,6 +185,10 @@ def main(cfg: AgentConfig) -> int:
                 messages.encode_cmd(tick.v, tick.w, ns(now), ns(lp.stamp) if lp is not None else None, cmd_seq())
             )
             # ---- after the put
+            if tick.ref is not None:
+                r = tick.ref
+                ref_pub.put(messages.encode_pose_stamped(r.t, r.x, r.y, r.theta, r.v, r.w, ns(now), ref_seq()))
+            reattached = tick.record is not None and REATTACHED in tick.record.note
             _after_tick(lead, lp, fresh, clock.now(), hop_in_ms, react_ms)
             if tick.record is not None:
                 form_pub.put(messages.encode_formation(tick.record, form_seq()))
