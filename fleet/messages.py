@@ -619,3 +619,201 @@ JSON_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     "formation": ("fleet.Formation", FORMATION_SCHEMA),
 }
 """Channel kind -> (schema name, JSON schema): what the recorder and the live view register."""
+
+
+# --------------------------------------------------------------------------- changing the formation (docs/chains.md)
+
+NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")  # a robot name (scenario.NAME_RE, at most 64 characters)
+ROBOTS_MAX = 1000  # robots in a tree or a request (scenario.MAX_ROBOTS)
+CHANGE_SOURCES = ("scenario", "fleet set")
+
+
+class TreeSlot(NamedTuple):
+    """One robot of a formation tree: ``leader`` (None: a root), desired offset l^d = l + l_rate (t - t0) [m],
+    phi^d = phi + phi_rate (t - t0) [rad; CCW from the leader's heading], ``t0`` [s since the run's start]
+    (``reconfig.Slot``; a root's numbers are 0)."""
+
+    name: str
+    leader: str | None
+    l: float = 0.0
+    phi: float = 0.0
+    l_rate: float = 0.0
+    phi_rate: float = 0.0
+    t0: float = 0.0
+
+
+class FormationChange(NamedTuple):
+    """A new formation, on ``<ns>/_run/formation`` and in the recording's ``/<ns>/_run/formation``: the whole
+    tree ``robots``, its ``version`` (0 is the scenario's, +1 a change), applied by every follower at
+    ``at_ns`` [ns since the epoch; `fleet sim`: sim time], ``t`` [s since the run's start] the same instant,
+    the ``run_id`` of the run ("" in `fleet sim`), and ``source``: ``scenario`` (its ``changes:``) or
+    ``fleet set``."""
+
+    version: int
+    at_ns: int
+    t: float
+    robots: tuple[TreeSlot, ...]
+    run_id: str = ""
+    source: str = "scenario"
+
+
+def _name(v: Any, what: str) -> str:
+    if not isinstance(v, str) or not NAME.fullmatch(v):
+        raise MessageError(f"{what}: not a robot name")
+    return v
+
+
+def _slot_json(s: TreeSlot) -> dict[str, Any]:
+    d: dict[str, Any] = {"name": s.name, "leader": s.leader}
+    if s.leader is not None:
+        d.update(l=s.l, phi=s.phi, l_rate=s.l_rate, phi_rate=s.phi_rate, t0=s.t0)
+    return d
+
+
+def encode_formation_change(c: FormationChange) -> bytes:
+    d: dict[str, Any] = {
+        "v_schema": SCHEMA_VERSION, "version": c.version, "at_ns": c.at_ns, "t": c.t,
+        "robots": [_slot_json(s) for s in c.robots], "source": c.source,
+    }  # fmt: skip
+    if c.run_id:
+        d["run_id"] = c.run_id
+    return orjson.dumps(d)
+
+
+def _tree_slot(d: Any, i: int) -> TreeSlot:
+    if not isinstance(d, dict):
+        raise MessageError(f"robots.{i}: not an object")
+    name = _name(d.get("name"), f"robots.{i}.name")
+    lead = d.get("leader")
+    if lead is None:
+        return TreeSlot(name, None)
+    lead = _name(lead, f"robots.{i}.leader")
+    l = _num(d, "l", POS_MAX)
+    if l <= 0.0:
+        raise MessageError(f"robots.{i}.l: not positive")
+    return TreeSlot(
+        name, lead, l, _num(d, "phi", ANGLE_MAX), _num(d, "l_rate", SPEED_MAX), _num(d, "phi_rate", TURN_MAX),
+        _num(d, "t0", TIME_MAX, 0.0),
+    )  # fmt: skip
+
+
+def decode_formation_change(data: bytes | str) -> FormationChange:
+    """A formation change; the tree's shape (names, bounds, each robot once) is checked here, whether it is a
+    formation of the receiver's scenario (known robots, no cycle, roots stay roots) by ``reconfig``."""
+    d = _obj(data)
+    robots = d.get("robots")
+    if not isinstance(robots, list) or not 1 <= len(robots) <= ROBOTS_MAX:
+        raise MessageError(f"robots: not a list of 1 to {ROBOTS_MAX} robots")
+    slots = tuple(_tree_slot(r, i) for i, r in enumerate(robots))
+    if len({s.name for s in slots}) != len(slots):
+        raise MessageError("robots: a robot named twice")
+    source = _str(d, "source", "scenario")
+    if source not in CHANGE_SOURCES:
+        raise MessageError(f"source: not one of {', '.join(CHANGE_SOURCES)}")
+    return FormationChange(
+        _int(d, "version"), _int(d, "at_ns"), _num(d, "t", TIME_MAX, 0.0), slots, _run_id(d, required=False), source
+    )
+
+
+class SetRequest(NamedTuple):
+    """`fleet set`'s request to `fleet up` (the query on ``<ns>/_run/set``): per robot that changes, its new
+    ``leader`` and/or offset ``l`` [m], ``phi`` [rad], ``l_rate`` [m/s], ``phi_rate`` [rad/s] (None: unchanged;
+    the rates 0 when an offset is given without them), as ``(name, leader, l, phi, l_rate, phi_rate)``;
+    ``run_id``: the run it is meant for ("" for whichever runs)."""
+
+    robots: tuple[tuple[str, str | None, float | None, float | None, float | None, float | None], ...]
+    run_id: str = ""
+
+
+_EDIT_FIELDS = (("l", POS_MAX), ("phi", ANGLE_MAX), ("l_rate", SPEED_MAX), ("phi_rate", TURN_MAX))
+
+
+def encode_set_request(r: SetRequest) -> bytes:
+    robots: dict[str, dict[str, Any]] = {}
+    for name, lead, *nums in r.robots:
+        e: dict[str, Any] = {} if lead is None else {"leader": lead}
+        e.update({k: v for (k, _), v in zip(_EDIT_FIELDS, nums, strict=True) if v is not None})
+        robots[name] = e
+    d: dict[str, Any] = {"v_schema": SCHEMA_VERSION, "robots": robots}
+    if r.run_id:
+        d["run_id"] = r.run_id
+    return orjson.dumps(d)
+
+
+def decode_set_request(data: bytes | str) -> SetRequest:
+    d = _obj(data)
+    robots = d.get("robots")
+    if not isinstance(robots, dict) or not 1 <= len(robots) <= ROBOTS_MAX:
+        raise MessageError(f"robots: not an object of 1 to {ROBOTS_MAX} robots")
+    out = []
+    for name, e in robots.items():
+        _name(name, "robots")
+        if not isinstance(e, dict):
+            raise MessageError(f"robots.{name}: not an object")
+        unknown = set(e) - {"leader", *(k for k, _ in _EDIT_FIELDS)}
+        if unknown:
+            raise MessageError(f"robots.{name}: unknown field {sorted(unknown)[0]!r}")
+        lead = None if e.get("leader") is None else _name(e["leader"], f"robots.{name}.leader")
+        nums = [_opt_num(e, k, b) for k, b in _EDIT_FIELDS]
+        if lead is None and all(v is None for v in nums):
+            raise MessageError(f"robots.{name}: nothing to change (give a leader or an offset)")
+        if nums[0] is not None and nums[0] <= 0.0:
+            raise MessageError(f"robots.{name}.l: not positive")
+        out.append((name, lead, *nums))
+    return SetRequest(tuple(out), _run_id(d, required=False))  # type: ignore[arg-type]
+
+
+class SetReply(NamedTuple):
+    """`fleet up`'s answer to a ``SetRequest``: ``accepted``, else the ``reason``; when accepted the new tree's
+    ``version`` and the instant every follower applies it, ``at_ns`` [ns since the epoch] and ``t`` [s since
+    the run's start]; the ``run_id`` of the run that answered."""
+
+    accepted: bool
+    reason: str = ""
+    version: int | None = None
+    at_ns: int | None = None
+    t: float | None = None
+    run_id: str = ""
+
+
+def encode_set_reply(r: SetReply) -> bytes:
+    d: dict[str, Any] = {"v_schema": SCHEMA_VERSION, "accepted": r.accepted, "reason": r.reason[:STR_MAX]}
+    for k in ("version", "at_ns", "t"):
+        if getattr(r, k) is not None:
+            d[k] = getattr(r, k)
+    if r.run_id:
+        d["run_id"] = r.run_id
+    return orjson.dumps(d)
+
+
+def decode_set_reply(data: bytes | str) -> SetReply:
+    d = _obj(data)
+    acc = d.get("accepted")
+    if not isinstance(acc, bool):
+        raise MessageError("accepted: not a boolean")
+    return SetReply(
+        acc, _str(d, "reason", ""), _opt_int(d, "version"), _opt_int(d, "at_ns"), _opt_num(d, "t", TIME_MAX, 0.0),
+        _run_id(d, required=False),
+    )  # fmt: skip
+
+
+FORMATION_CHANGE_SCHEMA: dict[str, Any] = {
+    "title": "fleet.FormationChange",
+    "description": "A new formation tree, applied by every follower at one instant (docs/chains.md).",
+    "type": "object",
+    "properties": {
+        "v_schema": {"type": "integer"},
+        "version": {"type": "integer", "description": "0 the scenario's tree, +1 a change"},
+        "at_ns": {"type": "integer", "description": "the instant it applies [ns since the epoch; fleet sim: sim time]"},
+        "t": {"type": "number", "description": "the same instant [s since the run's start]"},
+        "run_id": {"type": "string"},
+        "source": {"type": "string", "description": "scenario (its changes:) or fleet set"},
+        "robots": {
+            "type": "array",
+            "description": "every robot: name, leader (null for a root), l [m], phi [rad], l_rate [m/s], "
+            "phi_rate [rad/s], t0 [s]: l^d = l + l_rate (t - t0)",
+            "items": {"type": "object"},
+        },
+    },
+    "required": ["version", "at_ns", "t", "robots"],
+}

@@ -29,7 +29,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
-from fleet import control, formation
+from fleet import control, formation, reconfig
 
 # --------------------------------------------------------------------------- bounds (README: Scenarios)
 
@@ -561,6 +561,40 @@ class SweepCfg(_Strict):
         return self
 
 
+class ChangeRobotCfg(_Strict):
+    """One robot in a change of the formation: its new leader and/or its new offset (at the change instant:
+    l^d = l + l_rate (t - at)); what it omits stays as it was."""
+
+    leader: RobotName | None = Field(None, description="the robot it follows from the change on")
+    offset: OffsetCfg | None = Field(None, description="its desired offset from the change on (l, phi, rates)")
+
+    @model_validator(mode="after")
+    def _something(self) -> ChangeRobotCfg:
+        if self.leader is None and self.offset is None:
+            raise ValueError("a change of a robot needs a 'leader', an 'offset' or both")
+        return self
+
+
+class ChangeCfg(_Strict):
+    """A change of the formation while the run goes on (docs/chains.md): at ``at`` [s since the start] the
+    robots it names take their new leader and offset; every follower approaches its new slot, no jump."""
+
+    at: Duration = Field(description="when the change applies [s since the run's start]")
+    robots: dict[RobotName, ChangeRobotCfg] = Field(
+        min_length=1, max_length=MAX_ROBOTS, description="only the robots that change"
+    )
+
+    def edits(self) -> dict[str, reconfig.Edit]:
+        """The change as ``reconfig.Edit`` per robot."""
+        out = {}
+        for name, c in self.robots.items():
+            o = c.offset
+            out[name] = (
+                reconfig.Edit(c.leader) if o is None else reconfig.Edit(c.leader, o.l, o.phi, o.l_rate, o.phi_rate)
+            )
+        return out
+
+
 class Scenario(_Strict):
     """A whole scenario file."""
 
@@ -582,6 +616,9 @@ class Scenario(_Strict):
     backend: Backend = Field("sim", description="default backend of robots that do not name one")
     mavlink: MavlinkCfg | None = Field(None, description="the geodetic origin and defaults of mavlink robots")
     sweep: SweepCfg | None = Field(None, description="random initial conditions for `fleet sweep`")
+    changes: list[ChangeCfg] = Field(
+        default_factory=list, max_length=1000, description="changes of the formation while it runs, by time"
+    )
 
     def robot(self, name: str) -> RobotCfg:
         for r in self.robots:
@@ -592,6 +629,24 @@ class Scenario(_Strict):
     @property
     def leaders(self) -> dict[str, str | None]:
         return {r.name: r.leader for r in self.robots}
+
+    @property
+    def tree(self) -> dict[str, reconfig.Slot]:
+        """The formation at the start (``reconfig.Tree``): every robot's leader and offset."""
+        return {
+            r.name: reconfig.Slot(None)
+            if r.offset is None
+            else reconfig.Slot(r.leader, r.offset.l, r.offset.phi, r.offset.l_rate, r.offset.phi_rate)
+            for r in self.robots
+        }
+
+    def trees(self) -> list[tuple[float, dict[str, reconfig.Slot]]]:
+        """The formation after each of ``changes``: (at [s], tree), in order (checked at load)."""
+        out, tree = [], self.tree
+        for c in self.changes:
+            tree = reconfig.apply(tree, c.edits(), c.at, self.duration)
+            out.append((c.at, tree))
+        return out
 
     def backend_of(self, name: str) -> str:
         """``sim`` or ``mavlink``: the robot's own backend, else the scenario's default."""
@@ -821,7 +876,27 @@ def parse(text: str, path: str = "<scenario>") -> Scenario:
     if sc.record_every * sc.step > sc.duration:
         raise fail(("record_every",), "records less than once per run")
     _check_mavlink(sc, fail)
+    _check_changes(sc, fail)
     return sc
+
+
+def _check_changes(sc: Scenario, fail: Any) -> None:
+    """The scenario's ``changes``: in time order within the run, each a formation (``reconfig.apply``: known
+    robots, no cycle, roots stay roots, l^d > 0 to the end), one line naming the change and the field."""
+    prev = 0.0
+    tree = sc.tree
+    for i, c in enumerate(sc.changes):
+        if c.at >= sc.duration:
+            raise fail(("changes", i, "at"), f"at {c.at:g} s is not within the run (duration {sc.duration:g} s)")
+        if c.at <= prev and i > 0:
+            raise fail(("changes", i, "at"), f"at {c.at:g} s is not after the previous change's {prev:g} s")
+        prev = c.at
+        try:
+            tree = reconfig.apply(tree, c.edits(), c.at, sc.duration)
+        except formation.FormationError as e:
+            field = "leader" if e.robot in c.robots and c.robots[e.robot].leader is not None else ""
+            loc: tuple[Any, ...] = ("changes", i, "robots", e.robot, field) if e.robot in c.robots else ("changes", i)
+            raise fail(tuple(x for x in loc if x != ""), e.reason) from None
 
 
 def _check_mavlink(sc: Scenario, fail: Any) -> None:

@@ -53,6 +53,8 @@ FILE_TIERS = {
     "test_measure.py": "unit",
     "test_model.py": "unit",
     "test_record_memory.py": "unit",
+    "test_reconfig.py": "unit",
+    "test_reconfig_fleet.py": "system",
     "test_report.py": "unit",
     "test_scenario_errors.py": "unit",  # (mixed) the CLI tests take fleet_cmd
     "test_scenario_fuzz.py": "unit",  # (mixed) the process test takes fleet_cmd
