@@ -760,7 +760,7 @@ def decode_set_request(data: bytes | str) -> SetRequest:
         if nums[0] is not None and nums[0] <= 0.0:
             raise MessageError(f"robots.{name}.l: not positive")
         out.append((name, lead, *nums))
-    return SetRequest(tuple(out), _run_id(d, required=False))  # type: ignore[arg-type]
+    return SetRequest(tuple(out), _run_id(d, required=False))
 
 
 class SetReply(NamedTuple):
