@@ -231,6 +231,8 @@ def _run(
         by[name] = b
         robots.append(b)
     followers = [b for b in robots if b.motion is None]
+    # the robots whose reference a follower places its slot on (reference and blend modes)
+    needs_ref = {b.lead.name for b in followers if b.lead is not None and b.core.mode in ("reference", "blend")}
 
     rec_k = list(range(0, n + 1, every))
     t_rec = np.array([k * dt for k in rec_k])
@@ -296,7 +298,8 @@ def _run(
                 NumpyOps, core.law, core.limits, off, (xl, yl, sl, cl, thl, vl, wl), (b.x, b.y, b.th),
                 b.v, b.w, dt, core.safe, nbs,
             )  # fmt: skip
-            b.ref = chain.slot_of(NumpyOps, xl, yl, thl, vl, wl, off)
+            if b.name in needs_ref:
+                b.ref = chain.slot_of(NumpyOps, xl, yl, thl, vl, wl, off)
             b.v, b.w = st.v, st.w
             lx, ly, eth = st.lx, st.ly, st.e_theta
             ex, ey, flag = st.law.ex, st.law.ey, st.law.flag
