@@ -298,8 +298,9 @@ def _run(
                 NumpyOps, core.law, core.limits, off, (xl, yl, sl, cl, thl, vl, wl), (b.x, b.y, b.th),
                 b.v, b.w, dt, core.safe, nbs,
             )  # fmt: skip
-            if b.name in needs_ref:
-                b.ref = chain.slot_of(NumpyOps, xl, yl, thl, vl, wl, off)
+            if b.name in needs_ref:  # (a root without its filter is floats: its follower's source made arrays)
+                zs = np.zeros(n_s)
+                b.ref = chain.slot_of(NumpyOps, xl + zs, yl + zs, thl + zs, vl + zs, wl + zs, off)
             b.v, b.w = st.v, st.w
             lx, ly, eth = st.lx, st.ly, st.e_theta
             ex, ey, flag = st.law.ex, st.law.ey, st.law.flag

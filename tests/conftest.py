@@ -34,6 +34,8 @@ TIERS = ("unit", "system")
 FILE_TIERS = {
     "test_animate.py": "unit",  # (mixed) the CLI test takes fleet_cmd
     "test_batch.py": "unit",
+    "test_chains.py": "unit",
+    "test_chains_fleet.py": "slow",
     "test_compare_cli.py": "unit",  # the CLI's main() in-process
     "test_compose.py": "unit",
     "test_control.py": "unit",
