@@ -13,6 +13,7 @@ duration: 60.0
 control:
   law: virtual_tracking
   limits: {v_max: 1.2, w_max: 5.0}
+formation: {reference: root}   # every slot placed on the root's pose through the composed offsets (docs/chains.md)
 robots:
   - name: leader
     initial: {x: 0.0, y: 0.0, theta: 0.0}

@@ -7,7 +7,9 @@ The law comes from ``control.LAWS``, the one registry of law names.
 
 from __future__ import annotations
 
-from fleet import chain, control, formation, motion, offset, safety
+from dataclasses import replace
+
+from fleet import control, formation, motion, offset, reconfig, safety
 from fleet.follower import FollowerCore, LeaderCore
 from fleet.model import follower_from_relative, wrap_angle
 from fleet.scenario import ConstantMotionCfg, ControlCfg, OffsetCfg, Scenario, SegmentsMotionCfg
@@ -87,35 +89,33 @@ def build_follower(sc: Scenario, name: str, start: float, period: float) -> Foll
         raise ValueError(f"robot {name!r} is a root, not a follower")
     ctl = sc.control_of(name)
     fm = sc.formation_of(name)
-    # the path from the root down to this follower: [root, ..., leader, name]
-    path = [name]
-    while (up := sc.robot(path[-1]).leader) is not None:
-        path.append(up)
-    path.reverse()
-    offs = {n: build_offset(sc.robot(n).offset) for n in path[1:]}  # type: ignore[arg-type]
-
-    def composed(frm: int) -> offset.OffsetProfile:
-        """The offsets from path[frm] down to this follower, composed (``chain.compose``)."""
-        return chain.compose([offs[n] for n in path[frm + 1 :]])
-
-    ancestors = tuple((path[i], composed(i)) for i in range(len(path) - 3, -1, -1))
+    a = anchors_in(sc, sc.tree, name)
     return FollowerCore(
         build_law(ctl),
         build_limits(ctl),
-        build_offset(r.offset),
+        a.offset,
         start,
         period,
         sc.fleet.stale_after,
         sc.fleet.latency_compensation,
-        leader=r.leader,
+        leader=a.leader,
         safe=build_safety(sc, name, period),
         mode=fm.reference,
         blend=fm.blend,
-        leader_is_root=len(path) == 2,
-        root=path[0],
-        root_offset=composed(0),
-        ancestors=ancestors if fm.on_leader_lost == "reattach" else (),
+        leader_is_root=a.leader_is_root,
+        root=a.root,
+        root_offset=a.root_offset,
+        ancestors=a.ancestors,
+        on_lost_reattach=fm.on_leader_lost == "reattach",
     )
+
+
+def anchors_in(sc: Scenario, tree: reconfig.Tree, name: str) -> reconfig.Anchors:
+    """Follower ``name``'s place in ``tree`` (the scenario's, ``sc.tree``, or one after a change): its leader,
+    offset, root and composed offsets (``reconfig.anchors``); the robots above its leader only where its
+    ``on_leader_lost`` is reattach (they are what it reattaches to)."""
+    a = reconfig.tree_anchors(tree, name)
+    return a if sc.formation_of(name).on_leader_lost == "reattach" else replace(a, ancestors=())
 
 
 def build_leader(sc: Scenario, name: str, start: float, period: float) -> LeaderCore:

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from fleet import chain, safety
+from fleet import chain, reconfig, safety
 from fleet.control import ControlLaw, LawOut, Limits
 from fleet.messages import (
     LEADER_LOST,
@@ -119,6 +119,7 @@ def fresh(p: PoseMsg | None, now: float, stale_after: float) -> bool:
 
 
 REATTACHED = "reattached"  # the note's flag while the slot is placed on a robot above a lost leader
+TRANSITION = "transition"  # the note's flag while the slot is on its way to a new one (a formation change)
 
 
 def extrapolate(p: PoseMsg, now: float) -> tuple[float, float, float]:
@@ -179,11 +180,52 @@ class FollowerCore:
     # on_leader_lost = reattach: the robots above the leader, nearest first, each with the offsets from it
     # to this follower composed; empty: stop (the default)
     ancestors: tuple[tuple[str, OffsetProfile], ...] = ()
+    on_lost_reattach: bool = False  # on_leader_lost = reattach: a formation change keeps the new robots above
     v_prev: float = 0.0
     w_prev: float = 0.0
     last_now: float | None = None
     slot_vx_avg: float = 0.0  # [m/s; world ENU] the slot's velocity, averaged over SLOT_AVG_S
     slot_vy_avg: float = 0.0
+    # a formation change (``switch``) whose transitions wait for the poses to start from: (own, root) offsets
+    pending: tuple[bool, bool] | None = None
+
+    def switch(self, a: reconfig.Anchors, own_changed: bool, root_changed: bool) -> None:
+        """Take the place ``a`` in a new formation tree (``reconfig.anchors``) from now on: leader, offsets, root,
+        the robots above.  The offsets that changed (``own_changed``: to its leader; ``root_changed``: the
+        one composed from the root, which root mode places the slot by) are approached, not jumped to: their
+        ``reconfig.Transition`` starts at the next tick that has the poses to start from (docs/chains.md)."""
+        self.leader, self.offset, self.leader_is_root = a.leader, a.offset, a.leader_is_root
+        self.root, self.root_offset = a.root, a.root_offset
+        self.ancestors = a.ancestors if self.on_lost_reattach else ()
+        root_changed = root_changed and self.mode == "root" and not a.leader_is_root
+        self.pending = (own_changed, root_changed) if own_changed or root_changed else None
+
+    def _begin(self, now: float, leader: PoseMsg | None, own: PoseMsg | None, root: PoseMsg | None) -> None:
+        """Start the pending transitions from where this follower is at ``now``, relative to its leader (and
+        to the root), once those poses are fresh; until then the change waits (the tick is in failsafe)."""
+        assert self.pending is not None
+        own_changed, root_changed = self.pending
+        if own is None or not fresh(own, now, self.stale_after):
+            return
+        xo, yo, tho = extrapolate(own, now)
+
+        def rel(p: PoseMsg | None) -> tuple[float, float] | None:
+            if p is None or not fresh(p, now, self.stale_after):
+                return None
+            xl, yl, thl = extrapolate(p, now)
+            r = relative_coordinates(xl, yl, thl, xo, yo, tho)
+            return r.lx, r.ly
+
+        rl = rel(leader) if own_changed else None
+        rr = rel(root) if root_changed else None
+        if (own_changed and rl is None) or (root_changed and rr is None):
+            return
+        a = reconfig.Anchors(
+            self.leader, self.offset, self.leader_is_root, self.root, self.root_offset or self.offset, self.ancestors
+        )
+        b = reconfig.begin(a, now - self.start, rl, rr, self.limits.v_max)
+        self.offset, self.root_offset = b.offset, b.root_offset
+        self.pending = None
 
     def step(
         self,
@@ -207,6 +249,8 @@ class FollowerCore:
         ``ancestors`` (pose, alive, its controller ``ok``)."""
         dt = self.period if self.last_now is None else min(max(now - self.last_now, 0.0), 2.0 * self.period)
         self.last_now = now
+        if self.pending is not None:
+            self._begin(now, leader, own, root)
         stale_after = self.stale_after
         src, off_p, anchor, source, flag = leader, self.offset, self.leader, "pose", ""
         if own is None or now - own.stamp > stale_after:
@@ -258,6 +302,8 @@ class FollowerCore:
         note = law.flag_note if o.flag else ""
         if flag:
             note = _join(note, flag)
+        if type(off_p) is reconfig.Transition and not off_p.done(t):
+            note = _join(note, TRANSITION)
         if f is None:
             v_safe, w_safe, d_min = o.v, o.w, -1.0
         else:

@@ -297,3 +297,21 @@ def begin(
     if rel_root is not None and not a.leader_is_root:
         root_off = transition(t_c, rel_root[0], rel_root[1], a.root_offset, v_max)
     return replace(a, offset=off, root_offset=root_off)
+
+
+def _path(tree: Tree, name: str) -> list[str]:
+    """``name`` and the robots above it, up to its root."""
+    out = [name]
+    while (up := tree[out[-1]].leader) is not None and len(out) <= len(tree):
+        out.append(up)
+    return out
+
+
+def moved(old: Tree, new: Tree, name: str) -> tuple[bool, bool]:
+    """Whether follower ``name``'s slot moves at the change from ``old`` to ``new``: (its own offset or leader
+    changed, the offsets composed from its root changed: a robot on its path, or the path itself).  Each that
+    moved gets a transition (``begin``); a follower whose own slot is unchanged follows its leader as before."""
+    own = old.get(name) != new[name]
+    p_old, p_new = _path(old, name), _path(new, name)
+    root = own or p_old != p_new or any(old.get(n) != new[n] for n in p_new)
+    return own, root

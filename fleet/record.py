@@ -32,6 +32,7 @@ from fleet.mcapbits import _U16, _U64, _string, _string_map  # shared with fleet
 from fleet.model import follower_from_relative
 
 NAMESPACE = "fleet"
+CHANGE_TOPIC = "_run/formation"  # after /<ns>/: the formation changes (messages.FormationChange)
 
 
 def json_schemas() -> dict[str, foxglove.Schema]:
@@ -71,6 +72,7 @@ class McapWriter:
         self._schema = json_schemas()
         self._chan: dict[tuple[str, str], Callable[[bytes, int], None]] = {}
         self._fox: dict[str, Callable[[bytes, int], None]] | None = None
+        self._change: Callable[[bytes, int], None] | None = None
         if metadata:
             self._w.write_metadata("fleet", metadata)
         self._closed = False
@@ -96,6 +98,17 @@ class McapWriter:
     def write(self, robot: str, kind: str, data: bytes, log_time_ns: int) -> None:
         """Write one already-encoded message (``kind``: pose or formation)."""
         self.channel(robot, kind)(data, log_time_ns)
+
+    def change(self, data: bytes, log_time_ns: int) -> None:
+        """Write one formation change (``messages.encode_formation_change``'s bytes) on ``/<ns>/_run/formation``."""
+        if self._change is None:
+            sch = foxglove.Schema(
+                name="fleet.FormationChange",
+                encoding="jsonschema",
+                data=json.dumps(messages.FORMATION_CHANGE_SCHEMA).encode(),
+            )
+            self._change = self._open(f"/{self.ns}/{CHANGE_TOPIC}", "json", sch)
+        self._change(data, log_time_ns)
 
     def write_metadata(self, name: str, data: dict[str, str]) -> None:
         """One more MCAP metadata record (the recorder's end-of-run figures, ``RECORDER_STATS``)."""
@@ -181,6 +194,10 @@ class SimSink:
             slot = follower_from_relative(xl, yl, thl, rec.lx_d, rec.ly_d, 0.0)
             self._slots[robot] = (rec.leader, slot.x, slot.y)
 
+    def change(self, c: messages.FormationChange) -> None:
+        """A formation change of the scenario's ``changes:``, at its instant (log_time = sim time [ns])."""
+        self.w.change(messages.encode_formation_change(c), c.at_ns)
+
     def end_step(self, t: float) -> None:
         if t < self._next_scene:
             return
@@ -210,6 +227,8 @@ class Recording:
     skipped: int = 0  # contract messages dropped on reading (not JSON, not an object, a field missing or mistyped)
     recorder: dict[str, Any] = field(default_factory=dict)  # the recorder's end-of-run figures (``RECORDER_STATS``)
     seqs: dict[tuple[str, str], list[int | None]] = field(default_factory=dict)  # (robot, kind): "seq", arrival order
+    # the formation changes recorded on /<ns>/_run/formation, by version (each once; ``messages.FormationChange``)
+    changes: list[messages.FormationChange] = field(default_factory=list)
 
     @property
     def followers(self) -> list[str]:
@@ -404,9 +423,28 @@ def _seq(d: dict[str, Any]) -> int | None:
 def _contract_topic(topic: str) -> tuple[str, str] | None:
     """(robot, kind) of a contract channel's topic ``/<ns>/<robot>/pose|formation``, else None."""
     parts = topic.strip("/").split("/")
-    if len(parts) < 3 or parts[-1] not in ("pose", "formation"):
-        return None
+    if len(parts) < 3 or parts[-1] not in ("pose", "formation") or parts[-2] == "_run":
+        return None  # /<ns>/_run/formation is the formation changes' channel, not a robot's
     return parts[-2], parts[-1]
+
+
+def _is_change_topic(topic: str) -> bool:
+    return topic.endswith("/" + CHANGE_TOPIC)
+
+
+def _changes(datas: list[bytes]) -> tuple[list[messages.FormationChange], int]:
+    """The formation changes of the change channel, by version, each version once (the recorder writes every
+    announcement it hears; `fleet up` repeats them), and how many messages did not decode."""
+    by_version: dict[int, messages.FormationChange] = {}
+    bad = 0
+    for data in datas:
+        try:
+            c = messages.decode_formation_change(data)
+        except (messages.MessageError, OverflowError, TypeError, ValueError):
+            bad += 1
+            continue
+        by_version.setdefault(c.version, c)
+    return [by_version[v] for v in sorted(by_version)], bad
 
 
 def _decode(datas: list[bytes]) -> tuple[list[dict[str, Any]], list[int] | None]:
@@ -463,7 +501,14 @@ def read(path: str | Path) -> Recording:
         buf = f.read()
     pose_in: dict[str, list[tuple[list[bytes], list[int]]]] = {}
     form_in: dict[str, list[list[bytes]]] = {}
-    for topic, datas, logs in _scan(buf, rec, want=lambda topic: _contract_topic(topic) is not None):
+    for topic, datas, logs in _scan(
+        buf, rec, want=lambda topic: _contract_topic(topic) is not None or _is_change_topic(topic)
+    ):
+        if _is_change_topic(topic):
+            got, bad = _changes(datas)
+            rec.changes = sorted({c.version: c for c in [*rec.changes, *got]}.values(), key=lambda c: c.version)
+            rec.skipped += bad
+            continue
         robot, kind = _contract_topic(topic)  # type: ignore[misc]
         if kind == "pose":
             pose_in.setdefault(robot, []).append((datas, logs))

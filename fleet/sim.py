@@ -29,8 +29,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from fleet import formation
-from fleet.build import build_follower, build_leader, initial_poses
+from fleet import formation, messages, reconfig
+from fleet.build import anchors_in, build_follower, build_leader, initial_poses
 from fleet.follower import FollowerCore, LeaderCore
 from fleet.measure import Measurement
 from fleet.messages import OK, FormationRecord, PoseMsg
@@ -47,7 +47,8 @@ class Sink(Protocol):
 
     def formation(self, robot: str, rec: FormationRecord) -> None: ...
 
-    # Optional: ``end_step(t)``, called after every recorded instant's poses and formation records.
+    # Optional: ``end_step(t)``, called after every recorded instant's poses and formation records, and
+    # ``change(c)`` (``messages.FormationChange``), at each formation change of the scenario's ``changes:``.
 
 
 @dataclass(slots=True)
@@ -111,6 +112,9 @@ class Simulator:
                 r.top = by_name[r.core.root]
             by_name[name] = r
             self.robots.append(r)
+        self.by_name = by_name
+        self.tree: reconfig.Tree = sc.tree
+        self.changes = sc.trees()  # (at [s], the tree from then on): the scenario's `changes:`
         m = sc.measurement
         self.meas: Measurement | None = None
         if m is not None and m.active:
@@ -157,6 +161,8 @@ class Simulator:
         hear_all = any((r.root or r.core).safe is not None for r in robots)  # type: ignore[union-attr]
         heard = {r.lead.name for r in robots if r.lead is not None}
         summs = [summ.get(r.name) for r in robots]
+        changes = [c for c in self.changes if c[0] <= dur + 1e-9]
+        version = 0
         every_p = max(1, progress_every)
         next_p = 0 if progress is not None else n + 1
         for k in range(n + 1):
@@ -166,6 +172,19 @@ class Simulator:
                 progress(k, n)
                 next_p += every_p
             recording = sink is not None and k % every == 0
+            while version < len(changes) and t >= changes[version][0] - 1e-9 * max(1.0, t):
+                # A formation change: every follower takes its new place at this instant, leaders first again.
+                at, tree = changes[version]
+                version += 1
+                self._switch(tree)
+                robots = self.robots
+                summs = [summ.get(r.name) for r in robots]
+                heard = {r.lead.name for r in robots if r.lead is not None}
+                for r in robots:
+                    if r.leader is not None:
+                        summ[r.name].leader = r.leader
+                if sink is not None:
+                    _emit_change(sink, change_message(version, at, tree))
             if hear_all or meas is not None:
                 for r in robots:
                     # Every robot's pose message at t_k; a robot stepped below replaces its own with the (v, w)
@@ -237,3 +256,38 @@ class Simulator:
         if progress is not None:
             progress(n, n)
         return res
+
+    def _switch(self, tree: reconfig.Tree) -> None:
+        """Every follower to its place in ``tree`` (``FollowerCore.switch``: its moved slots approached, not
+        jumped to), and the robots in the new tree's leaders-first order."""
+        old, sc, by_name = self.tree, self.sc, self.by_name
+        for r in self.robots:
+            if r.core is None:
+                continue
+            r.core.switch(anchors_in(sc, tree, r.name), *reconfig.moved(old, tree, r.name))
+            r.leader = r.core.leader
+            r.lead = by_name[r.core.leader]
+            r.top = by_name[r.core.root]
+        self.robots = [by_name[n] for n in formation.order(reconfig.leaders_of(tree))]
+        self.tree = tree
+
+
+def change_message(
+    version: int, at: float, tree: reconfig.Tree, run_id: str = "", at_ns: int | None = None, source: str = "scenario"
+) -> messages.FormationChange:
+    """The record of a formation change (``messages.FormationChange``): the whole new tree, its version, the
+    instant ``at`` [s since the run's start] (``at_ns``: in `fleet sim`, the same in sim-time ns)."""
+    slots = tuple(messages.TreeSlot(n, *s) for n, s in tree.items())
+    return messages.FormationChange(version, round(at * 1e9) if at_ns is None else at_ns, at, slots, run_id, source)
+
+
+def _emit_change(sink: Sink, c: messages.FormationChange) -> None:
+    """The change record to the sink, and to each sink of a tee (``record_memory.Tee``), that takes one."""
+    fn = getattr(sink, "change", None)
+    if fn is not None:
+        fn(c)
+        return
+    for s in getattr(sink, "sinks", ()):
+        fn = getattr(s, "change", None)
+        if fn is not None:
+            fn(c)
