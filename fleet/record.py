@@ -492,7 +492,8 @@ def read(path: str | Path) -> Recording:
 
     Per robot ``poses[robot]``: float arrays ``POSE_FIELDS`` and int64 ``log_time``; per
     follower ``formations[follower]``: float arrays ``FORMATION_NUMERIC`` (a missing field is
-    NaN), ``leader`` and ``law`` of its first record, lists ``state`` and ``note``; both by
+    NaN), ``leader`` and ``law`` of its first record, lists ``state``, ``note``, ``source`` and ``leaders``
+    (each record's ``leader``); both by
     ``t`` (stable: records of one instant stay in file order).  A message that is not JSON
     is skipped.
     """
@@ -560,5 +561,7 @@ def read(path: str | Path) -> Recording:
         out["law"] = rows[0].get("law", "li_xiao")
         out["state"] = [d.get("state", "ok") for d in rows]
         out["note"] = [d.get("note", "") for d in rows]
+        out["source"] = [d.get("source", "pose") for d in rows]
+        out["leaders"] = [d.get("leader", "") for d in rows]  # per record: it changes on reattach and reconfiguration
         rec.formations[robot] = out
     return rec
