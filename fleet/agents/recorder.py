@@ -149,6 +149,14 @@ def main(cfg: AgentConfig) -> int:
     path = cfg.out / "run.mcap"
     inbox: collections.deque[tuple[str, bytes, int]] = collections.deque()
     leaders = {r.name: r.leader for r in sc.robots}
+    # the robots a follower's slot may be placed on: its leader, or one above it (root mode, reattach)
+    above: dict[str, set[str]] = {}
+    for r in sc.robots:
+        up, seen = r.leader, set()
+        while up is not None and up not in seen:
+            seen.add(up)
+            up = leaders[up]
+        above[r.name] = seen
     robot_kind = {r.name: ROBOT_KIND[sc.backend_of(r.name)] for r in sc.robots}
     ended: collections.deque[tuple[str, float]] = collections.deque()  # (robot, when) its robot agent's token went
     lock = threading.Lock()
@@ -230,8 +238,8 @@ def main(cfg: AgentConfig) -> int:
                 if leaders[robot] is None:
                     books.reject("formation: from a robot that follows no one")
                     return None
-                if f.leader != leaders[robot]:
-                    books.reject("formation: names another leader")
+                if f.leader not in above[robot]:
+                    books.reject("formation: names a robot that is not above it")
                     return None
                 return robot, kind, f, fseq
             except (messages.MessageError, OverflowError, TypeError, ValueError) as e:
