@@ -26,7 +26,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
-from fleet import chain, formation
+from fleet import chain, formation, messages
 from fleet.offset import ConstantRateOffset, DesiredOffset, OffsetProfile
 
 SPEED_SHARE = 0.2  # the extra slot speed of a transition, as a share of v_max (docs/chains.md: why 0.2)
@@ -315,3 +315,46 @@ def moved(old: Tree, new: Tree, name: str) -> tuple[bool, bool]:
     p_old, p_new = _path(old, name), _path(new, name)
     root = own or p_old != p_new or any(old.get(n) != new[n] for n in p_new)
     return own, root
+
+
+def check(base: Tree, new: Tree) -> None:
+    """``new`` is a formation of the same fleet as ``base`` (a received tree is untrusted): the same robots,
+    the same roots, every leader known, no cycle, not too deep; FormationError (robot, reason) otherwise."""
+    for name in base:
+        if name not in new:
+            raise formation.FormationError(name, f"robot {name!r} is missing from the new tree")
+    for name, s in new.items():
+        b = base.get(name)
+        if b is None:
+            raise formation.FormationError(name, f"unknown robot {name!r}")
+        if (b.leader is None) != (s.leader is None):
+            what = "a root (it drives its motion) cannot be given a leader" if b.leader is None else "not a root"
+            raise formation.FormationError(name, f"robot {name!r}: {what}")
+    edits = {n: Edit(s.leader, s.l, s.phi, s.l_rate, s.phi_rate) for n, s in new.items() if s.leader is not None}
+    apply(base, edits, 0.0)  # unknown leaders, cycles, depth
+
+
+def tree_of(c: messages.FormationChange) -> dict[str, Slot]:
+    """The tree a formation change message carries (its shape checked by its decoder; ``check`` it against the
+    scenario's before use)."""
+    return {s.name: Slot(s.leader, s.l, s.phi, s.l_rate, s.phi_rate, s.t0) for s in c.robots}
+
+
+def message(
+    version: int, at: float, tree: Tree, run_id: str = "", at_ns: int | None = None, source: str = "scenario"
+) -> messages.FormationChange:
+    """The announcement and record of a formation change: the whole ``tree``, its ``version``, the instant
+    ``at`` [s since the run's start] and ``at_ns`` [ns since the epoch; default: ``at`` in ns, `fleet sim`'s
+    sim time]."""
+    slots = tuple(messages.TreeSlot(n, *s) for n, s in tree.items())
+    return messages.FormationChange(version, round(at * 1e9) if at_ns is None else at_ns, at, slots, run_id, source)
+
+
+def change_key(ns: str) -> str:
+    """The Zenoh key of formation changes, ``<ns>/_run/formation`` (docs/zenoh.md); ``record.CHANGE_TOPIC``."""
+    return f"{ns}/_run/formation"
+
+
+def set_key(ns: str) -> str:
+    """The Zenoh key of `fleet up`'s queryable that takes `fleet set`'s requests, ``<ns>/_run/set``."""
+    return f"{ns}/_run/set"

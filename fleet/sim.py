@@ -184,7 +184,7 @@ class Simulator:
                     if r.leader is not None:
                         summ[r.name].leader = r.leader
                 if sink is not None:
-                    _emit_change(sink, change_message(version, at, tree))
+                    _emit_change(sink, reconfig.message(version, at, tree))
             if hear_all or meas is not None:
                 for r in robots:
                     # Every robot's pose message at t_k; a robot stepped below replaces its own with the (v, w)
@@ -270,15 +270,6 @@ class Simulator:
             r.top = by_name[r.core.root]
         self.robots = [by_name[n] for n in formation.order(reconfig.leaders_of(tree))]
         self.tree = tree
-
-
-def change_message(
-    version: int, at: float, tree: reconfig.Tree, run_id: str = "", at_ns: int | None = None, source: str = "scenario"
-) -> messages.FormationChange:
-    """The record of a formation change (``messages.FormationChange``): the whole new tree, its version, the
-    instant ``at`` [s since the run's start] (``at_ns``: in `fleet sim`, the same in sim-time ns)."""
-    slots = tuple(messages.TreeSlot(n, *s) for n, s in tree.items())
-    return messages.FormationChange(version, round(at * 1e9) if at_ns is None else at_ns, at, slots, run_id, source)
 
 
 def _emit_change(sink: Sink, c: messages.FormationChange) -> None:

@@ -21,12 +21,15 @@ its status and stats, a log line at most every 5 s).  Every message it publishes
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
+from dataclasses import dataclass, field
+from typing import Any
 
-from fleet import messages, transport
+from fleet import formation, messages, reconfig, transport
 from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli, robot_kinds, zero_commands
-from fleet.build import build_follower
+from fleet.build import anchors_in, build_follower
 from fleet.clock import ns
 from fleet.follower import OK, REATTACHED, STOPPED, FollowerCore, Tick
 from fleet.messages import ControllerStatus, PoseMsg
@@ -62,62 +65,179 @@ def status(
     )  # fmt: skip
 
 
+@dataclass
+class Links:
+    """What a follower listens to for its place in the tree (``FollowerCore``'s leader, root, ancestors): its
+    leader's pose (which wakes the loop), status and tokens, the leader's reference (reference and blend
+    modes), the root's pose (root mode), and for reattach every robot above its leader (pose, status, tokens,
+    nearest first).  A formation change declares the new links when the change is announced, so their poses
+    are there at the change instant, and undeclares the old ones once it is applied."""
+
+    leader: str
+    need: tuple[str, ...]  # the leader's agent kinds whose tokens say it is alive
+    lead: transport.Latest
+    lstatus: transport.Latest
+    ref: transport.Latest | None
+    top: transport.Latest | None
+    above: list[tuple[str, transport.Latest, transport.Latest, tuple[str, ...]]]
+    subs: list[Any] = field(default_factory=list)
+
+    @classmethod
+    def of(cls, sc: Any, a: reconfig.Anchors, mode: str, rt: Runtime) -> Links:
+        """The links of a follower at the place ``a`` in a tree, whose slot ``mode`` (formation.reference) places."""
+        keys, clock, rej = rt.keys, rt.cfg.clock, rt.rejects
+        lead = a.leader
+        wants_ref = mode in ("reference", "blend") and not a.leader_is_root
+        wants_root = mode == "root" and not a.leader_is_root
+        return cls(
+            lead,
+            robot_kinds(sc, lead),
+            transport.Latest(messages.decode_pose, clock.now, rt.wake, rej, keys.pose(lead)),
+            transport.Latest(messages.decode_status, clock.now, None, rej, keys.status(lead)),
+            transport.Latest(messages.decode_pose, clock.now, None, rej, keys.reference(lead)) if wants_ref else None,
+            transport.Latest(messages.decode_pose, clock.now, None, rej, keys.pose(a.root)) if wants_root else None,
+            [
+                (
+                    n,
+                    transport.Latest(messages.decode_pose, clock.now, rt.wake, rej, keys.pose(n)),
+                    transport.Latest(messages.decode_status, clock.now, None, rej, keys.status(n)),
+                    robot_kinds(sc, n),
+                )
+                for n, _ in a.ancestors
+            ],
+        )
+
+    def names(self) -> tuple[Any, ...]:
+        """Whom these links listen to (two links of the same names are the same links)."""
+        return self.leader, self.ref is None, self.top and self.top.what, [x[0] for x in self.above]
+
+    def declare(self, s: Any, keys: transport.Keys, alive: transport.AliveWatch) -> None:
+        add = self.subs.append
+        add(s.declare_subscriber(keys.pose(self.leader), self.lead))
+        add(s.declare_subscriber(keys.status(self.leader), self.lstatus))
+        add(s.liveliness().declare_subscriber(keys.alive_of(self.leader), alive, history=True))
+        if self.ref is not None:
+            add(s.declare_subscriber(keys.reference(self.leader), self.ref))
+        if self.top is not None:
+            add(s.declare_subscriber(self.top.what, self.top))
+        for a, apose, astatus, _ in self.above:
+            add(s.declare_subscriber(keys.pose(a), apose))
+            add(s.declare_subscriber(keys.status(a), astatus))
+            add(s.liveliness().declare_subscriber(keys.alive_of(a), alive, history=True))
+
+    def undeclare(self) -> None:
+        subs, self.subs = self.subs, []
+        for x in subs:
+            with contextlib.suppress(Exception):  # a subscriber of a session already closing
+                x.undeclare()
+
+    def count(self, reattached: bool) -> int:
+        """What a tick answers: a new leader pose, or, while reattached, a new pose of a robot above."""
+        return self.lead.count + sum(a[1].count for a in self.above) if reattached else self.lead.count
+
+
+@dataclass
+class Changes:
+    """Formation changes (``<ns>/_run/formation``) for one follower: the newest announced tree of its run that
+    is a formation of its scenario (``reconfig.check``; anything else counted and dropped), prepared when it
+    is announced (the new links declared) and applied at its instant."""
+
+    sc: Any
+    name: str
+    rt: Runtime
+    tree: reconfig.Tree  # the tree the follower runs
+    version: int = 0  # of ``tree``
+    latest: transport.Latest | None = None
+    pending: tuple[messages.FormationChange, reconfig.Tree, Links | None] | None = None
+
+    def poll(self, core: FollowerCore, links: Links, session: Any, alive: transport.AliveWatch) -> None:
+        """Take a new announcement: check it, build and declare what the follower will listen to from then on."""
+        assert self.latest is not None
+        c = self.latest.value
+        if (
+            c is None
+            or c.version <= self.version
+            or (self.pending is not None and c.version <= self.pending[0].version)
+        ):
+            return
+        rt = self.rt
+        what = reconfig.change_key(rt.keys.ns)
+        if rt.run_id and c.run_id != rt.run_id:
+            self.latest.value = None
+            rt.rejects(what, f"a formation change of another run ({c.run_id or 'none'})")
+            return
+        new = reconfig.tree_of(c)
+        try:
+            reconfig.check(self.tree, new)
+        except formation.FormationError as e:
+            self.latest.value = None
+            rt.rejects(what, f"not a formation of this scenario: {e.reason}")
+            return
+        self.undeclare()  # a newer change replaces one not applied yet
+        nl = Links.of(self.sc, anchors_in(self.sc, new, self.name), core.mode, rt)
+        if nl.names() == links.names():
+            self.pending = (c, new, None)
+        else:
+            nl.declare(session, rt.keys, alive)
+            self.pending = (c, new, nl)
+
+    def undeclare(self) -> None:
+        """The links of a change announced and not applied (at exit)."""
+        if self.pending is not None and self.pending[2] is not None:
+            self.pending[2].undeclare()
+
+    def due(self, now: float, core: FollowerCore, links: Links) -> Links:
+        """At the change instant ``now`` [s since the epoch] or after: switch the core and the links."""
+        if self.pending is None:
+            return links
+        c, new, nl = self.pending
+        if now < c.at_ns * 1e-9:
+            return links
+        core.switch(anchors_in(self.sc, new, self.name), *reconfig.moved(self.tree, new, self.name))
+        self.tree, self.version, self.pending = new, c.version, None
+        if nl is None:
+            return links
+        links.undeclare()
+        return nl
+
+
 def main(cfg: AgentConfig) -> int:
     sc, name, clock = cfg.scenario, cfg.name, cfg.clock
     fc = sc.fleet
     rcfg = sc.robot(name)
-    leader = rcfg.leader
-    assert leader is not None and rcfg.offset is not None
+    assert rcfg.leader is not None and rcfg.offset is not None
     rt = Runtime(cfg)
     keys = rt.keys
     period = 1.0 / fc.control_rate_hz
     rej = rt.rejects
-    lead = transport.Latest(messages.decode_pose, clock.now, rt.wake, rej, keys.pose(leader))
     own = transport.Latest(messages.decode_pose, clock.now, None, rej, keys.pose(name))
-    lstatus = transport.Latest(messages.decode_status, clock.now, None, rej, keys.status(leader))
     cmd_seq, form_seq, st_seq, ref_seq = Seq(), Seq(), Seq(), Seq()
     alive = transport.AliveWatch(keys)
-    need = robot_kinds(sc, leader)
     status_timeout = max(1.0, 3.0 / fc.status_rate_hz)
     # Replaced at the run's start; the stats read whichever is current, so a follower that never started reports 0.
     sched = FollowerSchedule(0.0, period)
     hop_in_ms: list[float] = []  # leader pose stamp -> its arrival here [ms]
     react_ms: list[float] = []  # its arrival -> the cmd_vel put [ms]
-    # Where the slot is placed (docs/chains.md): the leader's reference, the root's pose, and for reattach
-    # every robot above the leader (pose, controller status, liveliness), nearest first.
-    core0 = build_follower(sc, name, 0.0, period)
-    wants_ref = core0.mode in ("reference", "blend") and not core0.leader_is_root
-    ref = transport.Latest(messages.decode_pose, clock.now, None, rej, keys.reference(leader))
-    top = transport.Latest(messages.decode_pose, clock.now, None, rej, keys.pose(core0.root))
-    wants_root = core0.mode == "root" and not core0.leader_is_root
-    above = [
-        (
-            a,
-            transport.Latest(messages.decode_pose, clock.now, rt.wake, rej, keys.pose(a)),
-            transport.Latest(messages.decode_status, clock.now, None, rej, keys.status(a)),
-            robot_kinds(sc, a),
-        )
-        for a, _ in core0.ancestors
-    ]
-    # With the safety filter on, every other robot's pose too, read by the loop (docs/safety.md: the cost).
+    # Where the slot is placed (docs/chains.md): what the follower listens to for its place in the tree.
+    core = build_follower(sc, name, 0.0, period)
+    links = Links.of(sc, anchors_in(sc, sc.tree, name), core.mode, rt)
+    changes = Changes(sc, name, rt, sc.tree)
+    changes.latest = transport.Latest(
+        messages.decode_formation_change, clock.now, None, rej, reconfig.change_key(keys.ns)
+    )
+    # With the safety filter on, every other robot's pose too, read by the loop (docs/safety.md: the cost);
+    # every one, its leader's too: a formation change may give it another leader.
     safe = sc.safety_of(name).enabled
-    others = [r.name for r in sc.robots if r.name not in (leader, name)] if safe else []
+    others = [r.name for r in sc.robots if r.name != name] if safe else []
     book = transport.PoseBook(keys, others, clock.now, rej)
     with rt.session(f"for follower {name}") as s:
-        rt.undeclare_at_exit(s.declare_subscriber(keys.pose(leader), lead))
+        links.declare(s, keys, alive)
+        rt.on_exit(ExitStep.UNDECLARE, lambda: links.undeclare())  # the links current at exit
+        rt.on_exit(ExitStep.UNDECLARE, changes.undeclare)
         rt.undeclare_at_exit(s.declare_subscriber(keys.pose(name), own))
+        rt.undeclare_at_exit(s.declare_subscriber(reconfig.change_key(keys.ns), changes.latest))
         for sub in book.declare(s):
             rt.undeclare_at_exit(sub)
-        rt.undeclare_at_exit(s.declare_subscriber(keys.status(leader), lstatus))
-        rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.alive_of(leader), alive, history=True))
-        if wants_ref:
-            rt.undeclare_at_exit(s.declare_subscriber(keys.reference(leader), ref))
-        if wants_root:
-            rt.undeclare_at_exit(s.declare_subscriber(keys.pose(core0.root), top))
-        for a, apose, astatus, _ in above:
-            rt.undeclare_at_exit(s.declare_subscriber(keys.pose(a), apose))
-            rt.undeclare_at_exit(s.declare_subscriber(keys.status(a), astatus))
-            rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.alive_of(a), alive, history=True))
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
         ref_pub = s.declare_publisher(keys.reference(name), express=True)
         form_pub = s.declare_publisher(keys.formation(name))
@@ -128,7 +248,7 @@ def main(cfg: AgentConfig) -> int:
             lambda: st_pub.put(
                 messages.encode_status(
                     ControllerStatus(
-                        name, "follower", STOPPED, leader, stamp=clock.now(), rejected=rej.count, seq=st_seq()
+                        name, "follower", STOPPED, core.leader, stamp=clock.now(), rejected=rej.count, seq=st_seq()
                     )
                 )
             ),
@@ -138,12 +258,15 @@ def main(cfg: AgentConfig) -> int:
                 **sched.stats(),
                 "hop_in_ms": hop_in_ms,
                 "react_ms": react_ms,
-                "bad_pose": book.bad + lead.bad + own.bad,
+                "bad_pose": book.bad + links.lead.bad + own.bad,
                 "rejected": rej.count,
+                "formation_version": changes.version,
             }
         )
         rt.declare_token(s)
-        st_pub.put(messages.encode_status(ControllerStatus(name, "follower", messages.WAITING, leader, seq=st_seq())))
+        st_pub.put(
+            messages.encode_status(ControllerStatus(name, "follower", messages.WAITING, core.leader, seq=st_seq()))
+        )
         start = rt.wait_start()
         if start is None:
             return 0
@@ -151,15 +274,10 @@ def main(cfg: AgentConfig) -> int:
         sched = FollowerSchedule(start, period)
         every = StatusEvery(1.0 / fc.status_rate_hz)
         clock.sleep_until(start)
-
-        def trigger() -> int:
-            """What a tick answers: a new leader pose, or, while reattached, a new pose of a robot above."""
-            return lead.count + sum(a[1].count for a in above) if reattached else lead.count
-
         reattached = False
-        seen = trigger()
+        seen = links.count(reattached)
         while rt.check():
-            deadline = sched.deadline(new_pose=trigger() != seen)
+            deadline = sched.deadline(new_pose=links.count(reattached) != seen)
             if clock.now() < deadline:
                 clock.sleep_until(deadline, rt.wake)
                 rt.wake.clear()
@@ -168,14 +286,25 @@ def main(cfg: AgentConfig) -> int:
                 break
             # ---- hot path: the new leader pose -> cmd_vel; nothing that can wait comes before the put
             now = clock.now()
-            fresh = trigger() != seen
-            seen = trigger()
+            if changes.pending is not None:
+                old = links
+                links = changes.due(now, core, links)
+                if links is not old:
+                    reattached, seen = False, -1  # the new leader's pose is new to this follower
+            fresh = links.count(reattached) != seen
+            seen = links.count(reattached)
+            lead, top = links.lead, links.top
             lp = lead.value
-            nbs = ([lp] if lp is not None else []) + book.others() if safe else ()
+            nbs = (
+                ([lp] if lp is not None else []) + [p for r, p in book.latest.items() if r != links.leader]
+                if safe
+                else ()
+            )
             tick = core.step(
-                now, lp, own.value, alive.has(leader, need), upstream_ok(lstatus, now, status_timeout), neighbours=nbs,
-                ref=ref.value if wants_ref else None, root=top.value if wants_root else None,
-                above=[(ap.value, alive.has(a, k), upstream_ok(ast, now, status_timeout)) for a, ap, ast, k in above],
+                now, lp, own.value, alive.has(links.leader, links.need),
+                upstream_ok(links.lstatus, now, status_timeout), neighbours=nbs,
+                ref=links.ref.value if links.ref is not None else None, root=top.value if top is not None else None,
+                above=[(ap.value, alive.has(a, k), upstream_ok(ast, now, status_timeout)) for a, ap, ast, k in links.above],
             )  # fmt: skip
             if lp is None and tick.record is None:
                 tick = tick._replace(state=messages.WAITING)
@@ -194,9 +323,10 @@ def main(cfg: AgentConfig) -> int:
                 form_pub.put(messages.encode_formation(tick.record, form_seq()))
             sched.on_tick(now, deadline, fresh, lead.received, tick.state == OK)
             if every.due(now, tick.state):
-                st = status(name, leader, start, now, tick, sched, rej.count)
+                st = status(name, core.leader, start, now, tick, sched, rej.count)
                 st_pub.put(messages.encode_status(st._replace(seq=st_seq())))
             book.refresh()  # the neighbours for the next tick (moved to its instant by their stamps)
+            changes.poll(core, links, s, alive)  # a formation change announced: ready its links
         return 0
 
 
