@@ -98,6 +98,26 @@ def run(sc: Scenario) -> list[dict[str, float]]:
     return out
 
 
+def stall(base: Scenario) -> None:
+    """Cohesion when a predecessor falls behind: a chain of 3 on the straight whose f1 may drive only
+    0.3 m/s (its leader drives 0.5): f2's distance from its slot on f1's actual pose, per mode."""
+    sc = chain_of(base, 3)
+    lead = sc.robots[0].model_copy(update={"motion": scenario.ConstantMotionCfg(kind="constant", v=0.5, w=0.0)})
+    lim = sc.control.limits.model_copy(update={"v_max": 0.3})
+    f1 = sc.robots[1].model_copy(update={"control": scenario.ControlCfg.model_validate({"limits": lim.model_dump()})})
+    sc = sc.model_copy(update={"robots": [lead, f1, *sc.robots[2:]], "duration": 20.0})
+    print("# a stalled predecessor: f1 limited to 0.3 m/s behind a 0.5 m/s leader, 20 s")
+    for mode, lam in (("pose", None), ("reference", None), ("blend", 0.3), ("blend", 0.6), ("root", None)):
+        fm = sc.formation.model_copy(update={"reference": mode, **({"blend": lam} if lam is not None else {})})
+        res = run(sc.model_copy(update={"formation": fm}))
+        label = mode if lam is None else f"blend {lam:g}"
+        print(
+            f"  {label:10s} f2 from its slot on f1's pose: tail {res[1]['coh_tail']:.2f} m, peak {res[1]['coh_peak']:.2f} m;"
+            f"  f3 on f2: tail {res[2]['coh_tail']:.2f} m",
+            flush=True,
+        )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=str(REPO / "configs" / "chain20.yaml"))
@@ -106,12 +126,16 @@ def main() -> int:
     ap.add_argument("--laws", default="virtual_tracking,desai_lpsi,li_xiao")
     ap.add_argument("--safety", choices=("on", "off", "scenario"), default="scenario")
     ap.add_argument("--json", help="write every figure here too")
+    ap.add_argument("--stall-only", action="store_true", help="only the stalled-predecessor case")
     a = ap.parse_args()
     base = scenario.load(a.scenario)
     if a.safety != "scenario":
         base = base.model_copy(update={"safety": base.safety.model_copy(update={"enabled": a.safety == "on"})})
     print(f"# machine: {machine()}")
     print(f"# scenario {a.scenario}: {base.duration:g} s at {base.step:g} s; tail = last {TAIL_FRAC:.0%}")
+    stall(base)
+    if a.stall_only:
+        return 0
     allres = []
     for law in a.laws.split(","):
         for n in (int(x) for x in a.n.split(",")):
