@@ -880,6 +880,46 @@ def parse(text: str, path: str = "<scenario>") -> Scenario:
     return sc
 
 
+class ChangeFileCfg(_Strict):
+    """A `fleet set --file` change: ``robots:`` as in a scenario's change, without ``at`` (it applies when
+    `fleet up` accepts it)."""
+
+    robots: dict[RobotName, ChangeRobotCfg] = Field(min_length=1, max_length=MAX_ROBOTS)
+
+
+def load_change(path: str | Path) -> dict[str, reconfig.Edit]:
+    """A `fleet set --file` YAML (``robots: {name: {leader, offset: {l, phi, ...}}}``, the robots that change)
+    as edits; ScenarioError (file, line, field, reason) when it is not one.  Whether it is a formation of the
+    running fleet is `fleet up`'s to say (it knows the current tree)."""
+    p = str(path)
+    try:
+        st = os.stat(p)
+    except OSError as e:
+        raise ScenarioError(
+            p, "no such file" if isinstance(e, FileNotFoundError) else f"cannot read: {e.strerror}"
+        ) from None
+    if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_FILE_BYTES:
+        raise ScenarioError(p, f"want a regular YAML file of at most {MAX_FILE_BYTES} bytes")
+    try:
+        text = Path(p).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(p, f"cannot read: {e}") from None
+    try:
+        root, data = _yaml(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ScenarioError(p, f"not valid YAML: {problem}", line=mark.line + 1 if mark is not None else None) from None
+    if not isinstance(data, dict):
+        raise ScenarioError(p, "want a mapping with 'robots:' (the robots that change)", line=1)
+    try:
+        c = ChangeFileCfg.model_validate(data)
+    except ValidationError as e:
+        err = e.errors(include_url=False, include_input=False)[0]
+        raise ScenarioError(p, _reason(dict(err)), *_locate(root, tuple(err["loc"]))) from None
+    return ChangeCfg(at=1.0, robots=c.robots).edits()
+
+
 def _check_changes(sc: Scenario, fail: Any) -> None:
     """The scenario's ``changes``: in time order within the run, each a formation (``reconfig.apply``: known
     robots, no cycle, roots stay roots, l^d > 0 to the end), one line naming the change and the field."""

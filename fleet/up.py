@@ -31,12 +31,13 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fleet import formation, messages, transport
+from fleet import formation, messages, reconfig, transport
 from fleet.cliutil import out_dir
 from fleet.clock import SignalFlag, ns
 
@@ -264,6 +265,105 @@ class Display:
             print("\n".join(lines), flush=True, file=self.stream)
 
 
+class Formations:
+    """`fleet up`'s side of formation changes (docs/chains.md): the tree the fleet runs, the scenario's
+    ``changes:`` announced at their times, and `fleet set`'s requests (the queryable ``<ns>/_run/set``),
+    each checked against the current tree and answered accepted (with the instant) or rejected (with the
+    reason, the formation unchanged).  An accepted change is published on ``<ns>/_run/formation`` (the whole
+    tree, its version, ``at_ns``: ``ANNOUNCE_LEAD_S`` ahead, so every follower has it in time) every
+    ``REPEAT_S`` until it applies, then every ``LATE_S`` for late joiners.  One change at a time: a request
+    while one is announced and not yet applied is rejected (a follower then never has two pending)."""
+
+    ANNOUNCE_LEAD_S = 0.5  # [s] from the announcement to the instant every follower applies it
+    REPEAT_S = 0.1  # [s] the announcement again until it applies
+    LATE_S = 0.5  # [s] then again, for agents that join late
+
+    def __init__(self, sc: Any, duration: float, start: float, run_id: str, pub: Any) -> None:
+        self.sc, self.duration, self.start, self.run_id, self.pub = sc, duration, start, run_id, pub
+        self.lock = threading.Lock()  # the queryable's callback thread and the main loop
+        self.tree: reconfig.Tree = sc.tree  # the newest tree (applied, or announced and pending)
+        self.version = 0
+        self.msg: bytes | None = None  # its announcement
+        self.at: float | None = None  # [s since the epoch] when it applies
+        self.next_put = 0.0
+        self.scheduled = list(sc.changes)  # the scenario's changes not yet announced
+        self.notes: collections.deque[str] = collections.deque()  # for the display
+        self.followers_changed = False
+
+    def _announce(self, edits: dict[str, reconfig.Edit], at: float, source: str) -> messages.FormationChange:
+        """Check ``edits`` against the newest tree at ``at`` [s since the epoch] and publish the new tree; raises
+        FormationError (the tree unchanged)."""
+        t = at - self.start
+        new = reconfig.apply(self.tree, edits, t, self.duration)
+        c = reconfig.message(self.version + 1, t, new, self.run_id, round(at * 1e9), source)
+        self.tree, self.version, self.at = new, c.version, at
+        self.msg = messages.encode_formation_change(c)
+        self.pub.put(self.msg)
+        self.next_put = time.time() + self.REPEAT_S
+        who = "; ".join(f"{n} follows {new[n].leader} at l {new[n].l:g} m, phi {new[n].phi:.3f} rad" for n in edits)
+        self.notes.append(f"formation v{c.version} ({source}) from t = {t:.2f} s: {who}")
+        self.followers_changed = True
+        return c
+
+    def request(self, req: messages.SetRequest, now: float) -> messages.SetReply:
+        """Answer one `fleet set` request at ``now`` [s since the epoch]."""
+        with self.lock:
+            if req.run_id and req.run_id != self.run_id:
+                return messages.SetReply(False, f"this is run {self.run_id}, not {req.run_id}", run_id=self.run_id)
+            if self.at is not None and now < self.at:
+                return messages.SetReply(
+                    False,
+                    f"formation v{self.version} applies at t = {self.at - self.start:.2f} s; send the next change "
+                    "after it",
+                    run_id=self.run_id,
+                )
+            at = max(now, self.start) + self.ANNOUNCE_LEAD_S
+            if at - self.start >= self.duration:
+                return messages.SetReply(False, f"the run ends at t = {self.duration:g} s", run_id=self.run_id)
+            edits = {n: reconfig.Edit(lead, l, phi, lr, pr) for n, lead, l, phi, lr, pr in req.robots}
+            try:
+                c = self._announce(edits, at, "fleet set")
+            except formation.FormationError as e:
+                return messages.SetReply(False, e.reason, run_id=self.run_id)
+            return messages.SetReply(True, "", c.version, c.at_ns, c.t, self.run_id)
+
+    def on_query(self, query: Any) -> None:
+        """The queryable's callback: decode, answer, reply (a bad request is answered, never fatal)."""
+        try:
+            payload = query.payload
+            data = payload.to_bytes() if payload is not None else b""
+            try:
+                reply = self.request(messages.decode_set_request(data), time.time())
+            except messages.MessageError as e:
+                reply = messages.SetReply(False, f"not a set request: {e}", run_id=self.run_id)
+            query.reply(query.key_expr, messages.encode_set_reply(reply))
+        except Exception as e:  # a reply that cannot go (the asker left): said, never fatal
+            self.notes.append(f"fleet set: could not answer a request: {type(e).__name__}: {e}")
+
+    def tick(self, now: float) -> None:
+        """The main loop's part at ``now`` [s since the epoch]: the scenario's changes due, and the repeats."""
+        with self.lock:
+            while self.scheduled and (self.at is None or now >= self.at):
+                c = self.scheduled[0]
+                at = self.start + c.at
+                if now < at - self.ANNOUNCE_LEAD_S:
+                    break
+                self.scheduled.pop(0)
+                try:
+                    self._announce(c.edits(), max(at, now + 0.1), "scenario")
+                except formation.FormationError as e:  # the tree fleet set made does not take it
+                    self.notes.append(f"scenario change at t = {c.at:g} s not applied: {e.reason}")
+            if self.msg is not None and now >= self.next_put:
+                self.pub.put(self.msg)
+                pending = self.at is not None and now < self.at
+                self.next_put = now + (self.REPEAT_S if pending else self.LATE_S)
+
+    def followers(self) -> list[tuple[str, str]]:
+        """(follower, leader) in the newest tree, for the display."""
+        with self.lock:
+            return [(n, s.leader) for n, s in self.tree.items() if s.leader is not None]
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from fleet import scenario
 
@@ -281,7 +381,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     out = out_dir(args.out)  # an existing file there: one line, exit 2 (fleet.cli)
     (out / "logs").mkdir(exist_ok=True)
     stats_dir = out_dir(args.stats, "--stats") if args.stats else None
-    for stale in ("agents.json", "run.mcap"):
+    for stale in ("agents.json", "run.mcap", CONTROL_FILE):
         (out / stale).unlink(missing_ok=True)
     listen = args.listen or [f"tcp/127.0.0.1:{transport.free_port()}"]
     endpoint = _agent_endpoint(listen)
@@ -378,7 +478,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
         alive = transport.AliveWatch(keys)
         status = Status(keys)
         robot_status = RobotStatus(keys)
-        subs = [
+        subs: list[Any] = [
             s.liveliness().declare_subscriber(keys.all_alive, alive, history=True),
             s.declare_subscriber(keys.all_status, status),
             s.declare_subscriber(keys.all_robot_status, robot_status),
@@ -387,6 +487,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
         block = transport.zenoh.CongestionControl.BLOCK
         start_pub = s.declare_publisher(keys.start, congestion_control=block)
         stop_pub = s.declare_publisher(keys.stop, congestion_control=block)
+        change_pub = s.declare_publisher(reconfig.change_key(keys.ns), congestion_control=block)
         try:
             # ---- wait until everyone is up (rovers: connected, GUIDED and armed)
             t_open = time.time()
@@ -420,8 +521,12 @@ def _run(f: _Fleet, recorder: bool) -> int:
             tmp.write_text(json.dumps(doc, indent=1) + "\n")
             tmp.replace(out / "agents.json")
             start = time.time() + START_DELAY_S
-            start_msg = messages.encode_run_start(ns(start), duration, messages.new_run_id())
+            run_id = messages.new_run_id()
+            start_msg = messages.encode_run_start(ns(start), duration, run_id)
             start_pub.put(start_msg)
+            forms = Formations(sc, duration, start, run_id, change_pub)
+            subs.append(s.declare_queryable(reconfig.set_key(keys.ns), forms.on_query))
+            _write_control(out, f.listen, keys.ns, run_id)
             print(
                 f"fleet up: {len(agents)} agents up (router {' '.join(f.listen or [])}); "
                 f"running {sc.name!r} for {duration:g} s; Ctrl-C stops",
@@ -447,6 +552,12 @@ def _run(f: _Fleet, recorder: bool) -> int:
                         disp.note(robot_status.lines.popleft())
                     for line in status.unreachable_news():
                         disp.note(line)
+                    forms.tick(now)
+                    while forms.notes:
+                        disp.note(f"fleet up: {forms.notes.popleft()}")
+                    if forms.followers_changed:
+                        forms.followers_changed = False
+                        disp.followers = forms.followers()
                     disp.update(elapsed, status, dead)
                     stop.wait(0.1)
                 disp.update(max(0.0, time.time() - start), status, dead)
@@ -503,6 +614,17 @@ def startup_timeout(sc: Any) -> float:
     return max([STARTUP_TIMEOUT_S, *(e + 15.0 for e in extra)])
 
 
+CONTROL_FILE = "control.json"  # in the run's folder: where `fleet set RUNDIR` reaches this run
+
+
+def _write_control(out: Path, listen: list[str] | None, namespace: str, run_id: str) -> None:
+    """``DIR/control.json``: the endpoint, namespace and run id `fleet set DIR` needs (written aside, renamed)."""
+    doc = {"connect": _agent_endpoint(listen or []), "namespace": namespace, "run_id": run_id}
+    tmp = out / (CONTROL_FILE + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    tmp.replace(out / CONTROL_FILE)
+
+
 def _terminate(agents: list[Agent], timeout: float, ended_badly: list[str]) -> None:
     for a in agents:
         if a.proc.poll() is None:
@@ -524,6 +646,97 @@ def _terminate(agents: list[Agent], timeout: float, ended_badly: list[str]) -> N
             continue
         if rc != 0:
             ended_badly.append(f"agent {a.label} (pid {a.proc.pid}) {_exit_text(rc)} when stopped")
+
+
+SET_TIMEOUT_S = 5.0  # [s] how long `fleet set` waits for `fleet up`'s answer
+
+
+def set_target(target: str, connect: list[str]) -> tuple[list[str], str, str]:
+    """(endpoints, namespace, run_id) of `fleet set`'s TARGET: a run folder with ``control.json`` (written
+    by `fleet up`), or a namespace with ``--connect``.  CliError (one line, exit 2) when it is neither."""
+    from fleet.cliutil import CliError
+
+    p = Path(target)
+    if p.is_dir():
+        try:
+            doc = json.loads((p / CONTROL_FILE).read_text())
+            ep, ns_, rid = doc["connect"], doc["namespace"], doc["run_id"]
+            assert isinstance(ep, str) and isinstance(ns_, str) and isinstance(rid, str)
+        except (OSError, ValueError, KeyError, TypeError, AssertionError):
+            raise CliError(
+                f"{target}: no {CONTROL_FILE} of a running `fleet up` (it writes one once the run starts)"
+            ) from None
+        return (connect or [ep]), ns_, rid
+    import re
+
+    if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]*(/[A-Za-z][A-Za-z0-9_-]*)*", target) or len(target) > 200:
+        raise CliError(f"{target}: neither a run folder nor a namespace (fleet.namespace, e.g. fleet or lab/fleet)")
+    if not connect:
+        raise CliError(f"{target}: a namespace needs --connect ENDPOINT (the `fleet up` router, e.g. tcp/HOST:7447)")
+    return connect, target, ""
+
+
+def set_request(args: argparse.Namespace) -> messages.SetRequest:
+    """The request `fleet set`'s flags (or ``--file``) say; CliError or ScenarioError (exit 2) when they say none."""
+    from fleet import scenario
+    from fleet.cliutil import CliError
+
+    flags = [args.leader, args.l, args.phi, args.l_rate, args.phi_rate]
+    if args.file is not None:
+        if args.robot is not None or any(v is not None for v in flags):
+            raise CliError("give --file or --robot with its changes, not both")
+        edits = scenario.load_change(args.file)
+    else:
+        if args.robot is None:
+            raise CliError("give --robot NAME with --leader and/or --l/--phi, or --file CHANGE.yaml")
+        if all(v is None for v in flags):
+            raise CliError(f"--robot {args.robot}: nothing to change (give --leader, --l, --phi)")
+        for flag, v in (("--l", args.l), ("--phi", args.phi), ("--l-rate", args.l_rate), ("--phi-rate", args.phi_rate)):
+            if v is not None and not (abs(v) <= 1e6):  # NaN and inf fail too
+                raise CliError(f"{flag} {v}: want a finite number")
+        if args.l is not None and not args.l > 0:
+            raise CliError(f"--l {args.l}: want a distance > 0 m")
+        edits = {args.robot: reconfig.Edit(args.leader, args.l, args.phi, args.l_rate, args.phi_rate)}
+    robots = tuple((n, e.leader, e.l, e.phi, e.l_rate, e.phi_rate) for n, e in edits.items())
+    try:  # the flags through the contract's own decoder: what fleet up would refuse is said here
+        return messages.decode_set_request(messages.encode_set_request(messages.SetRequest(robots)))
+    except messages.MessageError as e:
+        raise CliError(str(e)) from None
+
+
+def cmd_set(args: argparse.Namespace) -> int:
+    """`fleet set TARGET ...`: ask the running `fleet up` to change the formation; 0 accepted (the instant is
+    printed), 2 rejected (the reason; the formation unchanged) or a bad flag, 1 when no `fleet up` answers."""
+    from fleet.cliutil import CliError
+
+    if not 0 < args.timeout <= 600:
+        raise CliError(f"--timeout {args.timeout}: want seconds in (0, 600]")
+    req = set_request(args)
+    connect, namespace, run_id = set_target(args.target, args.connect)
+    req = req._replace(run_id=run_id)
+    conf = transport.make_config("client", connect, [], args.multicast, args.connect_timeout)
+    key = reconfig.set_key(namespace)
+    try:
+        with transport.open_session(conf, "for fleet set") as s:
+            replies = s.get(key, payload=messages.encode_set_request(req), timeout=args.timeout)
+            for r in replies:
+                if r.ok is None:
+                    continue
+                try:
+                    ans = messages.decode_set_reply(r.ok.payload.to_bytes())
+                except messages.MessageError as e:
+                    print(f"error: fleet set: an answer on {key} that is not the contract: {e}", file=sys.stderr)
+                    return 1
+                if not ans.accepted:
+                    print(f"error: fleet set: rejected: {ans.reason} (the formation is unchanged)", file=sys.stderr)
+                    return 2
+                print(f"fleet set: accepted: formation v{ans.version} applies at t = {ans.t:.2f} s (run {ans.run_id})")
+                return 0
+    except transport.TransportError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(f"error: fleet set: no `fleet up` answered on {key} within {args.timeout:g} s", file=sys.stderr)
+    return 1
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
@@ -571,6 +784,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     transport.add_args(p)
     p.set_defaults(func=cmd_up, mode="router")
+
+    p = sub.add_parser(
+        "set",
+        help="change the running formation: a follower's leader or offset, or several (--file)",
+        description="Ask a running `fleet up` to change its formation.  It checks the change against the tree it "
+        "runs (known robots, no cycle, roots stay roots) and answers: accepted (every follower applies it at the "
+        "instant printed, approaching its new slot) or rejected with the reason (the formation unchanged).  Exit "
+        "status: 0 accepted, 2 rejected or bad flags, 1 no answer.",
+    )
+    p.add_argument("target", metavar="RUNDIR_OR_NS", help="the run's --out folder (its control.json), or a namespace")
+    p.add_argument("--robot", default=None, help="the follower that changes")
+    p.add_argument("--leader", default=None, help="its new leader")
+    p.add_argument("--l", type=float, default=None, help="its new desired distance l^d [m]")
+    p.add_argument(
+        "--phi", type=float, default=None, help="its new desired angle phi^d [rad; CCW from the leader's heading]"
+    )
+    p.add_argument("--l-rate", type=float, default=None, help="dl^d/dt from the change on [m/s] (default 0)")
+    p.add_argument("--phi-rate", type=float, default=None, help="dphi^d/dt from the change on [rad/s] (default 0)")
+    p.add_argument("--file", default=None, metavar="CHANGE.yaml", help="robots: {NAME: {leader, offset: {l, phi}}}")
+    p.add_argument("--timeout", type=float, default=SET_TIMEOUT_S, metavar="S", help="wait this long for the answer")
+    transport.add_args(p)
+    p.set_defaults(func=cmd_set)
 
     p = sub.add_parser(
         "agent",

@@ -41,7 +41,7 @@ from typing import Any
 import orjson
 import zenoh
 
-from fleet import messages, record, transport
+from fleet import formation, messages, reconfig, record, transport
 from fleet.agents.common import ROBOT_KIND, AgentConfig, ExitStep, Runtime, cli
 from fleet.foxglove import SceneState
 
@@ -149,14 +149,21 @@ def main(cfg: AgentConfig) -> int:
     path = cfg.out / "run.mcap"
     inbox: collections.deque[tuple[str, bytes, int]] = collections.deque()
     leaders = {r.name: r.leader for r in sc.robots}
-    # the robots a follower's slot may be placed on: its leader, or one above it (root mode, reattach)
-    above: dict[str, set[str]] = {}
-    for r in sc.robots:
-        up, seen = r.leader, set()
-        while up is not None and up not in seen:
-            seen.add(up)
-            up = leaders[up]
-        above[r.name] = seen
+    # Per follower, every robot above it in any tree the run has had (the scenario's and each change's): a
+    # record names its leader, or the robot its slot is placed on (the root in root mode, one above a lost
+    # leader when reattached), so any of them is the contract.
+    above: dict[str, set[str]] = {n: set() for n in leaders}
+    change_key = reconfig.change_key(keys.ns)
+    versions: set[int] = set()  # the formation changes recorded (each version once; fleet up repeats them)
+
+    def learn(tree: dict[str, str | None]) -> None:
+        for n in tree:
+            up = tree[n]
+            while up is not None and up not in above[n] and len(above[n]) < len(tree):
+                above[n].add(up)
+                up = tree[up]
+
+    learn(leaders)
     robot_kind = {r.name: ROBOT_KIND[sc.backend_of(r.name)] for r in sc.robots}
     ended: collections.deque[tuple[str, float]] = collections.deque()  # (robot, when) its robot agent's token went
     lock = threading.Lock()
@@ -183,6 +190,7 @@ def main(cfg: AgentConfig) -> int:
         # The subscriptions take every sample the publishers' congestion control lets through (docs/zenoh.md).
         rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, on_msg))
         rt.undeclare_at_exit(s.declare_subscriber(keys.all_formation, on_msg))
+        rt.undeclare_at_exit(s.declare_subscriber(change_key, on_msg))
         rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.all_alive, on_alive, history=True))
         w: record.McapWriter | None = None
 
@@ -203,6 +211,7 @@ def main(cfg: AgentConfig) -> int:
         if start is None:
             return 0
         state["start"] = start
+        state["run_id"] = rt.run_id
         for r in sc.robots:
             books.robots[r.name] = Robot()
         meta = {
@@ -224,6 +233,8 @@ def main(cfg: AgentConfig) -> int:
             """(robot, kind, decoded, seq) of a message the contract allows, else None (counted).  The
             decoders (``fleet.messages``) check types, finiteness and the bounds a robot can mean."""
             robot, kind = keys.split(key)
+            if key == change_key:
+                return change(data, log_ns)
             if robot not in leaders or key not in (keys.pose(robot), keys.formation(robot)):
                 books.reject(f"{kind or 'key'}: not a contract channel of this scenario")
                 return None
@@ -247,6 +258,25 @@ def main(cfg: AgentConfig) -> int:
                 books.reject(f"{kind}: {why}")
                 return None
 
+        def change(data: bytes, log_ns: int) -> tuple[str, str, Any, int | None] | None:
+            """A formation change of this run that is a formation of the scenario, the first time its version
+            is heard (else counted, or a repeat, dropped)."""
+            try:
+                c = messages.decode_formation_change(data)
+                if state.get("run_id") and c.run_id != state["run_id"]:
+                    books.reject("formation change: of another run")
+                    return None
+                tree = reconfig.tree_of(c)
+                reconfig.check(sc.tree, tree)
+            except (messages.MessageError, formation.FormationError, OverflowError, TypeError, ValueError) as e:
+                books.reject(f"formation change: {str(e)[:60]}")
+                return None
+            if c.version in versions:
+                return None  # a repeat for late joiners
+            versions.add(c.version)
+            learn(reconfig.leaders_of(tree))
+            return transport.RUN, "formation", c, None
+
         def write(key: str, data: bytes, log_ns: int) -> None:
             """Check, count and write one message (log_time kept non-decreasing per channel)."""
             nonlocal written
@@ -254,6 +284,12 @@ def main(cfg: AgentConfig) -> int:
             if got is None:
                 return
             robot, kind, msg, seq = got
+            if robot == transport.RUN:  # a formation change: its own channel, no seq
+                assert w is not None
+                w.change(data, max(log_ns, last_log.get(key, 0)))
+                last_log[key] = max(log_ns, last_log.get(key, 0))
+                written += 1
+                return
             ch = books.channels.get(key)
             if ch is None:
                 ch = books.channels[key] = Channel()
