@@ -62,6 +62,7 @@ class Metrics:
     blocked: int = 0
     unreachable: int = 0
     v_slot_max: float = math.nan
+    segment: str = ""  # "t0-t1 s (formation vN)" when the run's formation changed (``segments``), else ""
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -143,7 +144,77 @@ def follower_metrics(
 
 
 def metrics(rec: Recording) -> list[Metrics]:
-    return [follower_metrics(rec, name) for name in rec.followers]
+    """Every follower's metrics; when the formation changed during the run (``rec.changes``), per segment
+    between the changes (``segments``), segment by segment, each labelled, with the leader of that tree."""
+    if not rec.changes:
+        return [follower_metrics(rec, name) for name in rec.followers]
+    out = []
+    for lo, hi, version, leaders in segments(rec):
+        part = _between(rec, lo, hi)
+        label = f"{_t(lo)}-{_t(hi)} s (v{version})"
+        for name in _ordered(part.followers, leaders):
+            m = follower_metrics(part, name)
+            m.segment = label
+            m.leader = leaders.get(name) or m.leader
+            out.append(m)
+    return out
+
+
+def _t(x: float) -> str:
+    return ("start" if x < 0 else "end") if math.isinf(x) else f"{x:.2f}"
+
+
+def _ordered(names: list[str], leaders: dict[str, str | None]) -> list[str]:
+    """``names`` leaders-first in the segment's tree (the records' order when the tree is not known)."""
+    from fleet import formation
+
+    try:
+        order = formation.order(leaders)
+    except (formation.FormationError, KeyError):
+        return names
+    rank = {n: i for i, n in enumerate(order)}
+    return sorted(names, key=lambda n: rank.get(n, len(rank)))
+
+
+def segments(rec: Recording) -> list[tuple[float, float, int, dict[str, str | None]]]:
+    """The stretches of the run between formation changes: (from, to) [s, recording time; the first from
+    -inf, the last to +inf], the formation's version, and each follower's leader in it (the scenario's for
+    version 0, from the recording's ``fleet`` metadata, else what its records name)."""
+    cuts = [(c.t, c.version, {s.name: s.leader for s in c.robots}) for c in rec.changes]
+    first = _initial_leaders(rec)
+    out = []
+    lo, version, leaders = -math.inf, 0, first
+    for t, v, tree in cuts:
+        out.append((lo, t, version, leaders))
+        lo, version, leaders = t, v, tree
+    out.append((lo, math.inf, version, leaders))
+    return out
+
+
+def _initial_leaders(rec: Recording) -> dict[str, str | None]:
+    try:
+        import yaml
+
+        sc = yaml.safe_load(rec.metadata.get("scenario_yaml", "")) or {}
+        return {str(r["name"]): r.get("leader") for r in sc.get("robots", []) if isinstance(r, dict) and "name" in r}
+    except Exception:  # a scenario text we cannot read: the records say their leader
+        return {}
+
+
+def _between(rec: Recording, lo: float, hi: float) -> Recording:
+    """The recording's formation records with lo <= t < hi [s] (poses as they are)."""
+    part = Recording(rec.path, poses=rec.poses, metadata=rec.metadata, truncated=rec.truncated)
+    for name, f in rec.formations.items():
+        keep = (f["t"] >= lo) & (f["t"] < hi)
+        if not keep.any():
+            continue
+        idx = np.nonzero(keep)[0]
+        g = {k: (v[keep] if isinstance(v, np.ndarray) else [v[i] for i in idx] if isinstance(v, list) else v)
+             for k, v in f.items()}  # fmt: skip
+        if isinstance(g.get("leaders"), list) and g["leaders"]:
+            g["leader"] = g["leaders"][0]
+        part.formations[name] = g
+    return part
 
 
 @dataclass
@@ -238,7 +309,9 @@ def _fmt(m: Metrics, key: str, fmt: str) -> str:
 
 
 def table_rows(ms: list[Metrics]) -> tuple[list[str], list[list[str]]]:
-    return [c[1] for c in COLUMNS], [[_fmt(m, k, f) for k, _, f in COLUMNS] for m in ms]
+    """The table's headers and rows; a "segment" column first when the formation changed during the run."""
+    cols = ([("segment", "segment", "{}")] if any(m.segment for m in ms) else []) + COLUMNS
+    return [c[1] for c in cols], [[_fmt(m, k, f) for k, _, f in cols] for m in ms]
 
 
 def summary_line(m: Metrics) -> str:

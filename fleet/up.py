@@ -580,7 +580,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
     holes: list[Any] = []
     if mcap.is_file():
         rec = record.read(mcap)
-        ms = [report.follower_metrics(rec, r.name) for r in sc.robots if r.name in rec.formations]
+        ms = report.metrics(rec)  # per segment between formation changes, when there were any
         if ms:
             headers, rows = report.table_rows(ms)
             print_table(headers, rows, title=f"{sc.name} (fleet up)")
