@@ -141,7 +141,7 @@ def test_begin_replaces_the_offsets_it_is_given_a_start_for():
 def test_reconfigure_config_goes_line_wedge_line():
     sc = scenario.load(RECONF)
     (t1, wedge), (t2, line) = sc.trees()
-    assert (t1, t2) == (20.0, 40.0)
+    assert (t1, t2) == (30.0, 60.0)
     assert reconfig.leaders_of(wedge) == {"leader": None, "f1": "leader", "f2": "leader", "f3": "f1", "f4": "f2"}
     assert reconfig.leaders_of(line) == sc.leaders
 
@@ -170,7 +170,7 @@ def _set_change(i, path, value):
         (_set_change(1, ["robots", "f3", "leader"], "ghost"), ["changes.1.robots.f3.leader", "unknown robot 'ghost'"]),
         (_set_change(0, ["robots", "leader"], {"leader": "f1"}), ["changes.0.robots.leader", "is a root"]),
         (_set_change(1, ["at"], 10.0), ["changes.1.at", "not after the previous change"]),
-        (_set_change(1, ["at"], 60.0), ["changes.1.at", "not within the run"]),
+        (_set_change(1, ["at"], 90.0), ["changes.1.at", "not within the run"]),
         (_set_change(0, ["at"], -1.0), ["changes.0.at", "greater than 0"]),
         (_set_change(0, ["robots", "f1"], {}), ["changes.0.robots.f1", "needs a 'leader', an 'offset'"]),
         (_set_change(0, ["robots", "f1", "offset", "l"], 0.0), ["changes.0.robots.f1.offset.l", "greater than 0"]),
@@ -248,3 +248,61 @@ def test_a_bad_formation_change_is_a_message_error(data):
 def test_a_bad_set_request_is_a_message_error(data):
     with pytest.raises(messages.MessageError):
         messages.decode_set_request(data)
+
+
+# --------------------------------------------------------------------------- fleet sim runs them; the report splits
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory):
+    """configs/reconfigure.yaml in fleet sim for 65 s (both changes), written to MCAP and read back."""
+    from fleet import record, sim
+
+    sc = scenario.load(RECONF)
+    out = tmp_path_factory.mktemp("rc") / "run.mcap"
+    meta = record.sim_metadata("fleet sim", sc, RECONF, 65.0)
+    with record.McapWriter(out, metadata=meta) as w:
+        sim.Simulator(sc).run(duration=65.0, sink=record.SimSink(w))
+    return sc, record.read(out)
+
+
+@pytest.mark.slow
+def test_fleet_sim_records_each_change_and_every_follower_applies_it_at_its_instant(sim_run):
+    sc, rec = sim_run
+    assert [(c.version, c.t, c.source) for c in rec.changes] == [(1, 30.0, "scenario"), (2, 60.0, "scenario")]
+    trees = [sc.tree, *(t for _, t in sc.trees())]
+    for c, (old, new) in zip(rec.changes, zip(trees, trees[1:], strict=False), strict=True):
+        assert reconfig.tree_of(c) == new
+        for name in reconfig.changed(old, new):
+            f = rec.formations[name]
+            t, notes = f["t"], f["note"]
+            after = np.nonzero(t >= c.t - 1e-9)[0]
+            # the first record at the change instant is in transition; none in the second before it is
+            assert "transition" in notes[after[0]], name
+            assert not any("transition" in n for n, x in zip(notes, t, strict=True) if c.t - 1.0 < x < c.t - 1e-9)
+
+
+@pytest.mark.slow
+def test_no_jump_at_a_change_the_slot_error_stays_small(sim_run):
+    _, rec = sim_run
+    for name, f in rec.formations.items():
+        d = np.hypot(f["ex"], f["ey"])
+        for tc in (30.0, 60.0):
+            i = int(np.searchsorted(f["t"], tc - 1e-9))
+            # the transition starts from where the follower is: the error just after equals the one just before
+            assert abs(d[i] - d[i - 1]) < 0.01, (name, tc, d[i - 1], d[i])
+
+
+@pytest.mark.slow
+def test_report_splits_the_metrics_at_the_changes(sim_run):
+    from fleet import report
+
+    _, rec = sim_run
+    ms = report.metrics(rec)
+    segs = sorted({m.segment for m in ms})
+    assert segs == ["30.00-60.00 s (v1)", "60.00-end s (v2)", "start-30.00 s (v0)"]
+    by = {(m.segment, m.follower): m for m in ms}
+    assert by[("30.00-60.00 s (v1)", "f4")].leader == "f2" and by[("60.00-end s (v2)", "f4")].leader == "f3"
+    assert by[("start-30.00 s (v0)", "f1")].duration < 30.0 <= by[("30.00-60.00 s (v1)", "f1")].duration + 0.02
+    headers, rows = report.table_rows(ms)
+    assert headers[0] == "segment" and len(rows) == 12
