@@ -4,6 +4,7 @@ transition (no jump, within the share of v_max), the scenario's ``changes:`` che
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 
 import numpy as np
@@ -271,7 +272,7 @@ def test_fleet_sim_records_each_change_and_every_follower_applies_it_at_its_inst
     sc, rec = sim_run
     assert [(c.version, c.t, c.source) for c in rec.changes] == [(1, 30.0, "scenario"), (2, 60.0, "scenario")]
     trees = [sc.tree, *(t for _, t in sc.trees())]
-    for c, (old, new) in zip(rec.changes, zip(trees, trees[1:], strict=False), strict=True):
+    for c, (old, new) in zip(rec.changes, itertools.pairwise(trees), strict=True):
         assert reconfig.tree_of(c) == new
         for name in reconfig.changed(old, new):
             f = rec.formations[name]
