@@ -38,7 +38,8 @@ class MemorySink:
         self.metadata = dict(metadata or {})
         self._poses: dict[str, list[float]] = {}
         self._nums: dict[str, list[float]] = {}
-        self._texts: dict[str, tuple[str, str, list[str], list[str]]] = {}  # leader, law, states, notes
+        # leader, law, then per record: states, notes, sources, leaders
+        self._texts: dict[str, tuple[str, str, list[str], list[str], list[str], list[str]]] = {}
 
     def pose(self, robot: str, t: float, x: float, y: float, theta: float, v: float, w: float) -> None:
         rows = self._poses.get(robot)
@@ -50,11 +51,13 @@ class MemorySink:
         nums = self._nums.get(robot)
         if nums is None:
             nums = self._nums[robot] = []
-            self._texts[robot] = (rec.leader, rec.law, [], [])
+            self._texts[robot] = (rec.leader, rec.law, [], [], [], [])
         nums.extend(cast(tuple[float, ...], rec[: self._N]))  # the numeric fields come first
         txt = self._texts[robot]
         txt[2].append(rec.state)
         txt[3].append(rec.note)
+        txt[4].append(rec.source)
+        txt[5].append(rec.leader)
 
     def recording(self) -> Recording:
         rec = Recording(self.path, metadata=dict(self.metadata))
@@ -66,8 +69,9 @@ class MemorySink:
         for robot, nums in self._nums.items():
             arr = _json_clip(np.array(nums, dtype=float).reshape(-1, self._N))
             out: dict[str, Any] = {k: arr[:, i].copy() for i, k in enumerate(messages.FORMATION_NUMERIC)}
-            leader, law, states, notes = self._texts[robot]
+            leader, law, states, notes, sources, leaders = self._texts[robot]
             out["leader"], out["law"], out["state"], out["note"] = leader, law, list(states), list(notes)
+            out["source"], out["leaders"] = list(sources), list(leaders)
             rec.formations[robot] = out
         return rec
 
