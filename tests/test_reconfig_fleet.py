@@ -93,6 +93,7 @@ def test_formation_changes_in_a_running_fleet(tmp_path):
         good = _set(out, "--file", str(change))
         assert good.returncode == 0, good
         t_set = float(re.search(r"applies at t = ([0-9.]+) s", good.stdout).group(1))
+        _untrusted(out)
         wait_recorded(out / "run.mcap", lambda rec: _records_past(rec, followers, t_set + 1.0), UP_SLACK_S, p)
         p.send_signal(signal.SIGINT)
         rc = p.wait(UP_SLACK_S)
@@ -119,4 +120,40 @@ def test_formation_changes_in_a_running_fleet(tmp_path):
     for name, c in (("f3", v1), ("f2", v2)):
         i = next(k for k, t in enumerate(f[name]["t"]) if t >= c.t)
         assert "transition" in f[name]["note"][i] or f[name]["state"][i] != "ok", (name, f[name]["note"][i])
-    assert rec.recorder.get("rejected_total") == 0, rec.recorder.get("rejected")
+    # what _untrusted sent was counted and dropped by the recorder (and changed nothing above)
+    rejected = rec.recorder.get("rejected", {})
+    assert sum(n for why, n in rejected.items() if why.startswith("formation change")) >= 3, rejected
+    assert rec.recorder.get("rejected_total") == sum(rejected.values())
+    for name in followers:  # each follower said it dropped them (its rate-limited line)
+        assert "/_run/formation" in (out / "logs" / f"{name}.follower.log").read_text(errors="replace"), name
+
+
+def _untrusted(out) -> None:
+    """Bad formation changes on <ns>/_run/formation (not JSON, a cycle of this run, a tree of another run)
+    and a bad request on <ns>/_run/set: dropped and counted by every receiver, answered `rejected`."""
+    import json
+    import time
+
+    from fleet import messages, reconfig, transport
+
+    ctl = json.loads((out / "control.json").read_text())
+    conf = transport.make_config("client", [ctl["connect"]])
+    cycle = [
+        messages.TreeSlot("leader", None),
+        messages.TreeSlot("f1", "f3", 1.2, math.pi),
+        messages.TreeSlot("f2", "f1", 1.2, math.pi),
+        messages.TreeSlot("f3", "f2", 1.2, math.pi),
+    ]
+    with transport.open_session(conf, "for the test") as s:
+        pub = s.declare_publisher(reconfig.change_key(ctl["namespace"]))
+        time.sleep(0.5)  # the publisher's routes to the subscribers (no sample is lost to a cold start)
+        for data in (
+            b"not json",
+            messages.encode_formation_change(messages.FormationChange(99, 0, 1.0, tuple(cycle), ctl["run_id"])),
+            messages.encode_formation_change(messages.FormationChange(98, 0, 1.0, tuple(cycle[:1]), "abc")),
+        ):
+            pub.put(data)
+        replies = list(s.get(reconfig.set_key(ctl["namespace"]), payload=b'{"robots": 7}', timeout=10.0))
+        ans = messages.decode_set_reply(replies[0].ok.payload.to_bytes())
+        assert not ans.accepted and "not a set request" in ans.reason
+        time.sleep(0.5)
