@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -654,22 +655,23 @@ SET_TIMEOUT_S = 5.0  # [s] how long `fleet set` waits for `fleet up`'s answer
 def set_target(target: str, connect: list[str]) -> tuple[list[str], str, str]:
     """(endpoints, namespace, run_id) of `fleet set`'s TARGET: a run folder with ``control.json`` (written
     by `fleet up`), or a namespace with ``--connect``.  CliError (one line, exit 2) when it is neither."""
+
     from fleet.cliutil import CliError
 
     p = Path(target)
-    if p.is_dir():
+    is_ns = bool(re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]*(/[A-Za-z][A-Za-z0-9_-]*)*", target)) and len(target) <= 200
+    if (p / CONTROL_FILE).is_file() or (p.is_dir() and not is_ns):
         try:
             doc = json.loads((p / CONTROL_FILE).read_text())
             ep, ns_, rid = doc["connect"], doc["namespace"], doc["run_id"]
-            assert isinstance(ep, str) and isinstance(ns_, str) and isinstance(rid, str)
-        except (OSError, ValueError, KeyError, TypeError, AssertionError):
+            if not (isinstance(ep, str) and isinstance(ns_, str) and isinstance(rid, str)):
+                raise TypeError("control.json: not strings")
+        except (OSError, ValueError, KeyError, TypeError):
             raise CliError(
                 f"{target}: no {CONTROL_FILE} of a running `fleet up` (it writes one once the run starts)"
             ) from None
         return (connect or [ep]), ns_, rid
-    import re
-
-    if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]*(/[A-Za-z][A-Za-z0-9_-]*)*", target) or len(target) > 200:
+    if not is_ns:
         raise CliError(f"{target}: neither a run folder nor a namespace (fleet.namespace, e.g. fleet or lab/fleet)")
     if not connect:
         raise CliError(f"{target}: a namespace needs --connect ENDPOINT (the `fleet up` router, e.g. tcp/HOST:7447)")

@@ -3,6 +3,7 @@ transition (no jump, within the share of v_max), the scenario's ``changes:`` che
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import itertools
 import math
@@ -307,3 +308,160 @@ def test_report_splits_the_metrics_at_the_changes(sim_run):
     assert by[("start-30.00 s (v0)", "f1")].duration < 30.0 <= by[("30.00-60.00 s (v1)", "f1")].duration + 0.02
     headers, rows = report.table_rows(ms)
     assert headers[0] == "segment" and len(rows) == 12
+
+
+# --------------------------------------------------------------------------- the follower's tick after a switch
+
+
+def _as_scenario(sc: scenario.Scenario, tree: reconfig.Tree) -> scenario.Scenario:
+    """The scenario with ``tree`` as its formation (the robots' leaders and offsets)."""
+    robots = [
+        r
+        if tree[r.name].leader is None
+        else r.model_copy(
+            update={
+                "leader": tree[r.name].leader,
+                "offset": scenario.OffsetCfg(l=tree[r.name].l, phi=tree[r.name].phi),
+                "initial_relative": None,
+            }
+        )
+        for r in sc.robots
+    ]
+    return sc.model_copy(update={"robots": robots, "changes": []})
+
+
+@pytest.mark.parametrize("reference", ["pose", "root"])
+@pytest.mark.parametrize("on_lost", ["stop", "reattach"])
+def test_switch_gives_the_core_the_place_a_core_built_on_the_new_tree_has(reference, on_lost):
+    from fleet import build
+    from fleet.messages import PoseMsg
+
+    sc0 = scenario.load(RECONF)
+    sc = sc0.model_copy(
+        update={"formation": sc0.formation.model_copy(update={"reference": reference, "on_leader_lost": on_lost})}
+    )
+    (_, wedge), _ = sc.trees()
+    for name in ("f1", "f2", "f3", "f4"):
+        core = build.build_follower(sc, name, 0.0, 0.02)
+        want = build.build_follower(_as_scenario(sc, wedge), name, 0.0, 0.02)
+        core.switch(build.anchors_in(sc, wedge, name), *reconfig.moved(sc.tree, wedge, name))
+        assert (core.leader, core.leader_is_root, core.root) == (want.leader, want.leader_is_root, want.root)
+        assert [n for n, _ in core.ancestors] == [n for n, _ in want.ancestors]
+        assert bool(core.ancestors) == (on_lost == "reattach" and not want.leader_is_root)
+        t = 50.0  # the offsets, once the transitions are over, are the new tree's
+        assert core.offset.at(t) == want.offset.at(t)
+        assert core.root_offset is not None and want.root_offset is not None
+        assert core.root_offset.at(t) == pytest.approx(want.root_offset.at(t))
+        for (_, p), (_, q) in zip(core.ancestors, want.ancestors, strict=True):
+            assert p.at(t) == pytest.approx(q.at(t))
+        # the first tick with the poses starts the transitions from where the follower is
+        assert core.pending is not None
+        lead = PoseMsg(30.0, 0.0, 0.0, 0.0, 0.3, 0.0, 30.0)
+        own = PoseMsg(30.0, -2.0, 0.5, 0.0, 0.3, 0.0, 30.0)
+        tick = core.step(30.0, lead, own, neighbours=(), root=lead)
+        assert core.pending is None and "transition" in tick.record.note
+        src = core.root_offset if reference == "root" and not core.leader_is_root else core.offset
+        d = src.at(30.0)
+        assert (d.lx_d, d.ly_d) == pytest.approx((-2.0, 0.5))
+        assert abs(tick.record.ex) < 1e-9 and abs(tick.record.ey) < 1e-9  # no jump: the slot is where it is
+
+
+def test_a_switch_waits_for_the_new_leaders_pose():
+    from fleet import build
+    from fleet.messages import PoseMsg
+
+    sc = scenario.load(RECONF)
+    (_, wedge), _ = sc.trees()
+    core = build.build_follower(sc, "f2", 0.0, 0.02)
+    core.switch(build.anchors_in(sc, wedge, "f2"), *reconfig.moved(sc.tree, wedge, "f2"))
+    own = PoseMsg(30.0, -2.0, 0.5, 0.0, 0.3, 0.0, 30.0)
+    tick = core.step(30.0, None, own)
+    assert tick.state == "leader_lost" and core.pending is not None
+    lead = PoseMsg(30.1, 0.0, 0.0, 0.0, 0.3, 0.0, 30.1)
+    core.step(30.1, lead, own._replace(stamp=30.1))
+    assert core.pending is None
+
+
+# --------------------------------------------------------------------------- fleet set's flags, in-process
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["set", "fleet"], "give --robot NAME"),
+        (["set", "fleet", "--robot", "f1"], "nothing to change"),
+        (["set", "fleet", "--robot", "f1", "--l", "-1"], "--l -1.0: want a distance > 0 m"),
+        (["set", "fleet", "--robot", "f1", "--phi", "nan"], "want a finite number"),
+        (["set", "fleet", "--robot", "9x", "--leader", "f1"], "not a robot name"),
+        (["set", "fleet", "--robot", "f1", "--leader", "f2"], "a namespace needs --connect"),
+        (["set", "no such/../dir", "--robot", "f1", "--leader", "f2"], "neither a run folder nor a namespace"),
+        (["set", "fleet", "--robot", "f1", "--leader", "f2", "--timeout", "0"], "--timeout 0.0"),
+    ],
+)
+def test_fleet_set_bad_flags_are_one_line_and_exit_2(args, words, capsys):
+    from fleet import cli
+
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
+
+
+def test_fleet_set_on_a_folder_without_a_running_fleet(tmp_path, capsys):
+    from fleet import cli
+
+    assert cli.main(["set", str(tmp_path), "--robot", "f1", "--leader", "f2"]) == 2
+    assert "no control.json of a running `fleet up`" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("robots: {f1: {leader: f2, speed: 3}}\n", ["c.yaml:1", "robots.f1.speed", "unknown key"]),
+        ("robots: {f1: {offset: {l: 0}}}\n", ["robots.f1.offset.l", "greater than 0"]),
+        ("robots: {}\n", ["robots", "at least 1"]),
+        ("- f1\n", ["want a mapping"]),
+        ("robots: [a\n", ["not valid YAML"]),
+    ],
+)
+def test_fleet_set_file_errors_are_one_line(tmp_path, text, words, capsys):
+    from fleet import cli
+
+    f = tmp_path / "c.yaml"
+    f.write_text(text)
+    assert cli.main(["set", "fleet", "--file", str(f)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and all(w in err[0] for w in words), err
+
+
+# --------------------------------------------------------------------------- decoders: untrusted input
+
+
+def _json_values():
+    from hypothesis import strategies as st
+
+    scalars = st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats() | st.text(max_size=20)
+    return st.recursive(
+        scalars, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=5), max_leaves=20
+    )
+
+
+def test_the_new_decoders_raise_only_message_error_on_anything():
+    import orjson
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    keys = st.sampled_from(["robots", "version", "at_ns", "t", "run_id", "source", "leader", "l", "phi", "name"])
+    doc = st.dictionaries(keys, _json_values(), max_size=6)
+
+    @settings(max_examples=300, deadline=None)
+    @given(doc)
+    def check(d):
+        try:
+            data = orjson.dumps(d, option=orjson.OPT_NON_STR_KEYS)
+        except (TypeError, orjson.JSONEncodeError):
+            return
+        for decode in (messages.decode_formation_change, messages.decode_set_request, messages.decode_set_reply):
+            with contextlib.suppress(messages.MessageError):
+                decode(data)
+
+    check()
