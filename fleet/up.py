@@ -655,7 +655,6 @@ SET_TIMEOUT_S = 5.0  # [s] how long `fleet set` waits for `fleet up`'s answer
 def set_target(target: str, connect: list[str]) -> tuple[list[str], str, str]:
     """(endpoints, namespace, run_id) of `fleet set`'s TARGET: a run folder with ``control.json`` (written
     by `fleet up`), or a namespace with ``--connect``.  CliError (one line, exit 2) when it is neither."""
-
     from fleet.cliutil import CliError
 
     p = Path(target)
