@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from fleet import control, formation, motion, offset, reconfig, safety
+from fleet import chain, control, formation, motion, offset, reconfig, safety
 from fleet.follower import FollowerCore, LeaderCore
 from fleet.model import follower_from_relative, wrap_angle
 from fleet.scenario import ConstantMotionCfg, ControlCfg, OffsetCfg, Scenario, SegmentsMotionCfg
@@ -107,6 +107,7 @@ def build_follower(sc: Scenario, name: str, start: float, period: float) -> Foll
         root_offset=a.root_offset,
         ancestors=a.ancestors,
         on_lost_reattach=fm.on_leader_lost == "reattach",
+        trail=chain.Trail(2.0 * a.offset.at(0.0).l + 1.0) if fm.frame == "path" else None,
     )
 
 

@@ -95,3 +95,99 @@ class ComposedOffset:
 def compose(parts: Sequence[OffsetProfile]) -> OffsetProfile:
     """One offset for a path of offsets (root side first); a single one is returned as it is."""
     return parts[0] if len(parts) == 1 else ComposedOffset(tuple(parts))
+
+
+# --------------------------------------------------------------------------- path frame
+
+TRAIL_DS = 0.01  # [m] a new point of the trail every this much of travel (bounds its length by the offset)
+
+
+class Trail:
+    """The path a source drove, for ``formation.frame: path``: points (arc length s [m], x, y [m], theta
+    [rad], curvature kappa [1/m]), oldest first, kept back to ``keep`` [m] of travel behind the newest.
+
+    s is the travel |v| dt, so it only grows (a source backing up lays its path again).  Before the
+    source has driven ``keep``, the trail goes on straight back from its first point along its
+    heading: a formation that starts in line starts on its trail.
+    """
+
+    __slots__ = ("keep", "pts", "tip")
+
+    def __init__(self, keep: float) -> None:
+        self.keep = keep
+        self.pts: list[tuple[float, float, float, float, float]] = []
+        # the source now (s, x, y, theta, kappa): less than TRAIL_DS past the newest point, not yet one of them
+        self.tip: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def reset(self) -> None:
+        self.pts.clear()
+
+    def add(self, x: float, y: float, th: float, v: float, w: float) -> None:
+        pts = self.pts
+        kappa = w / v if abs(v) > V_STOP else 0.0
+        if not pts:
+            self.tip = (0.0, x, y, th, kappa)
+            pts.append(self.tip)
+            return
+        s0, x0, y0, _th0, _k0 = pts[-1]
+        d = math.hypot(x - x0, y - y0)
+        s = s0 + d
+        self.tip = (s, x, y, th, kappa)
+        if d < TRAIL_DS:
+            return
+        pts.append(self.tip)
+        # drop what lies more than `keep` behind, keeping one point at or beyond it to interpolate from
+        while len(pts) > 2 and s - pts[1][0] >= self.keep:
+            pts.pop(0)
+
+    def at(self, back: float) -> tuple[float, float, float, float]:
+        """(x, y, theta, kappa) of the trail ``back`` [m] of travel behind the source's last position."""
+        pts = self.pts
+        tip = self.tip
+        target = tip[0] - back
+        if back <= 0.0:
+            return tip[1:]
+        if target >= pts[-1][0]:  # between the newest point and the source
+            pts = [pts[-1], tip]
+        s0, x0, y0, th0, _ = pts[0]
+        if target <= s0:  # before the first point: straight back along its heading
+            d = s0 - target
+            return x0 - d * math.cos(th0), y0 - d * math.sin(th0), th0, 0.0
+        lo, hi = 0, len(pts) - 1  # the segment [lo, lo + 1] that holds the target (s only grows)
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if pts[mid][0] <= target:
+                lo = mid
+            else:
+                hi = mid
+        sa, xa, ya, tha, ka = pts[lo]
+        sb, xb, yb, thb, kb = pts[hi]
+        u = (target - sa) / (sb - sa) if sb > sa else 0.0
+        dth = math.remainder(thb - tha, 2.0 * math.pi)
+        return xa + u * (xb - xa), ya + u * (yb - ya), tha + u * dth, ka + u * (kb - ka)
+
+
+def path_offset(off: DesiredOffset) -> tuple[float, float, DesiredOffset]:
+    """A body-frame offset read in the path frame: ``back`` [m] of travel along the source's trail (the part
+    of l_x^d behind it), its rate [m/s], and the rest (ahead, and sideways) as an offset on the trail point.
+
+    So a slot l behind (phi = pi) is on the source's own path, l of travel back; a slot behind and to the
+    side is that point moved sideways, square to the path there.
+    """
+    behind = off.lx_d < 0.0
+    back, back_dot = (-off.lx_d, -off.lx_d_dot) if behind else (0.0, 0.0)
+    lx, lxd = (0.0, 0.0) if behind else (off.lx_d, off.lx_d_dot)
+    ly, lyd = off.ly_d, off.ly_d_dot
+    r2 = lx * lx + ly * ly
+    r = math.sqrt(r2)
+    rest = DesiredOffset(
+        r,
+        (lx * lxd + ly * lyd) / r if r > 0.0 else 0.0,
+        math.atan2(ly, lx) if r > 0.0 else 0.0,
+        (lx * lyd - ly * lxd) / r2 if r2 > 0.0 else 0.0,
+        lx,
+        ly,
+        lxd,
+        lyd,
+    )
+    return back, back_dot, rest

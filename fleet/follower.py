@@ -181,6 +181,9 @@ class FollowerCore:
     # to this follower composed; empty: stop (the default)
     ancestors: tuple[tuple[str, OffsetProfile], ...] = ()
     on_lost_reattach: bool = False  # on_leader_lost = reattach: a formation change keeps the new robots above
+    # formation.frame = path: the trail its source drove (chain.Trail; None: offsets in the body frame, eq. 3)
+    trail: chain.Trail | None = None
+    trail_of: tuple[str, str] = ("", "")  # (the robot, the source) the trail is of: a new one starts a new trail
     v_prev: float = 0.0
     w_prev: float = 0.0
     last_now: float | None = None
@@ -287,6 +290,19 @@ class FollowerCore:
             own_xyt = (own.x, own.y, own.theta)
         t = now - self.start
         off = off_p.at(t)
+        tr = self.trail
+        if tr is not None:
+            # path frame: the part of the offset behind the source is travel along the trail it drove; the law
+            # follows the trail point (a virtual leader at the source's speed, turning with the path there)
+            if self.trail_of != (anchor, source):
+                tr.reset()
+                self.trail_of = (anchor, source)
+            tr.add(xl, yl, thl, leader.v, leader.w)
+            back, back_dot, off = chain.path_offset(off)
+            tr.keep = max(tr.keep, back + 1.0)
+            xl, yl, thl, kappa = tr.at(back)
+            v_t = abs(leader.v) - back_dot
+            leader = _new(PoseMsg, (leader.t, xl, yl, thl, v_t, kappa * v_t, now))
         law = self.law
         sp = self.safe
         nbs = nearby(sp, now, own_xyt[0], own_xyt[1], neighbours) if sp is not None else []
@@ -322,7 +338,7 @@ class FollowerCore:
             self.slot_vy_avg += a * (s * o.f1 + c * o.f2 - self.slot_vy_avg)
             if math.hypot(self.slot_vx_avg, self.slot_vy_avg) > v_max * (1.0 + 1e-9) + 1e-12:
                 note = _join(note, safety.SLOT_UNREACHABLE)  # the slot moves faster than the robot may drive
-        if truth is None or source != "pose" or flag:  # the truth is the leader's pose: only for that source
+        if truth is None or source != "pose" or flag or tr is not None:  # the truth is the leader's pose: only then
             lx, ly, eth, ex, ey = st.lx, st.ly, st.e_theta, o.ex, o.ey
         else:
             lt, ot = truth

@@ -445,6 +445,11 @@ class FormationCfg(_Strict):
         description="blend only: how far from the leader's reference toward its pose the slot is placed "
         "(0 = reference, 1 = pose); the share of the leader's error that enters this follower's slot",
     )
+    frame: Literal["body", "path"] = Field(
+        "body",
+        description="body: the offset (l, phi) is in the leader's body frame (eq. 3, the paper); path: the part "
+        "behind the leader is travel along the path it drove, the rest square to that path (a train; docs/chains.md)",
+    )
     on_leader_lost: Literal["stop", "reattach"] = Field(
         "stop",
         description="stop: the follower and its subtree stop when its leader is lost; reattach: it follows "
