@@ -231,6 +231,8 @@ def _run(
         by[name] = b
         robots.append(b)
     followers = [b for b in robots if b.motion is None]
+    if any(b.core.trail is not None for b in followers):
+        raise ValueError("the batch engine does not run formation.frame: path (it keeps no trail per sample)")
     # the robots whose reference a follower places its slot on (reference and blend modes)
     needs_ref = {b.lead.name for b in followers if b.lead is not None and b.core.mode in ("reference", "blend")}
 

@@ -364,6 +364,14 @@ def run_sweep(
         steps = check_steps(sc.step, dur)
     except ValueError as e:
         raise ScenarioError(scenario_path, str(e), "--step" if step is not None else "duration") from None
+    path_frame = [r.name for r in sc.robots if r.leader is not None and sc.formation_of(r.name).frame == "path"]
+    if path_frame:
+        raise ScenarioError(
+            scenario_path,
+            f"fleet sweep does not run formation.frame: path (its batch engine keeps no trail per sample; "
+            f"{path_frame[0]} has it): use fleet sim or fleet compare",
+            "formation.frame",
+        )
     if samples * len(sc.robots) * steps > MAX_SWEEP_WORK:
         raise CliError(
             f"--samples {samples}: {samples} samples x {len(sc.robots)} robots x {steps} steps is more than the "
