@@ -193,3 +193,85 @@ def test_modes_differ_down_the_chain(tmp_path):
     a = sim.Simulator(_load(tmp_path, "pose")).run().followers["f3"].max_error
     b = sim.Simulator(_load(tmp_path, "reference")).run().followers["f3"].max_error
     assert abs(a - b) > 1e-3
+
+
+def test_a_trail_gives_the_point_a_travel_behind_and_goes_on_straight_before_its_start():
+    tr = chain.Trail(keep=5.0)
+    for i in range(101):  # 1 m east, then north along a quarter circle of radius 1 m
+        tr.add(i * 0.01, 0.0, 0.0, 0.5, 0.0)
+    for i in range(1, 158):
+        a = i * 0.01
+        tr.add(1.0 + math.sin(a), 1.0 - math.cos(a), a, 0.5, 0.5)
+    x, y, th, k = tr.at(1.57)  # back along the arc to where it began
+    assert (x, y) == pytest.approx((1.0, 0.0), abs=0.01) and th == pytest.approx(0.0, abs=0.02)
+    x, y, th, k = tr.at(2.07)  # half a metre down the straight
+    assert (x, y, th, k) == pytest.approx((0.5, 0.0, 0.0, 0.0), abs=0.01)
+    x, y, th, _ = tr.at(3.57)  # 1 m before the trail's first point: straight back along its heading
+    assert (x, y, th) == pytest.approx((-1.0, 0.0, 0.0), abs=0.01)
+    assert tr.at(0.0)[:2] == pytest.approx((1.0 + math.sin(1.57), 1.0 - math.cos(1.57)))
+
+
+def test_a_trail_keeps_only_what_it_needs():
+    tr = chain.Trail(keep=2.0)
+    for i in range(5000):  # 50 m
+        tr.add(i * 0.01, 0.0, 0.0, 1.0, 0.0)
+    assert len(tr.pts) <= 2.0 / chain.TRAIL_DS + 3
+    for _ in range(1000):  # standing still adds nothing
+        tr.add(49.99, 0.0, 0.0, 0.0, 0.0)
+    assert len(tr.pts) <= 2.0 / chain.TRAIL_DS + 3
+
+
+def test_path_offset_splits_an_offset_into_travel_behind_and_the_rest():
+    back, back_dot, rest = chain.path_offset(desired(2.0, 0.0, math.pi, 0.0))
+    assert back == pytest.approx(2.0) and back_dot == 0.0 and (rest.lx_d, rest.ly_d) == pytest.approx((0.0, 0.0))
+    c = math.sqrt(0.5)
+    back, _, rest = chain.path_offset(desired(1.0, 0.0, 5 * math.pi / 4, 0.0))  # behind and to the right
+    assert back == pytest.approx(c) and (rest.lx_d, rest.ly_d) == pytest.approx((0.0, -c))
+    back, _, rest = chain.path_offset(desired(1.0, 0.0, math.pi / 4, 0.0))  # ahead: all in the body frame
+    assert back == 0.0 and (rest.lx_d, rest.ly_d) == pytest.approx((c, c))
+
+
+LINE6 = """
+name: line6
+step: 0.01
+duration: 40.0
+control: {law: virtual_tracking, limits: {v_max: 1.2, w_max: 2.0}}
+safety: {enabled: false}
+formation: {reference: MODE}
+robots:
+  - name: leader
+    initial: {x: 0.0, y: 0.0, theta: 0.0}
+    motion:
+      kind: segments
+      segments: [{duration: 5, v: 0.5, w: 0.0}, {duration: 8, v: 0.5, w: 0.2}, {duration: 8, v: 0.5, w: -0.2},
+                 {duration: 19, v: 0.5, w: 0.0}]
+""" + "".join(
+    f"  - {{name: f{i}, leader: {'leader' if i == 1 else f'f{i - 1}'}, offset: {{l: 1.5, phi: pi}}, "
+    f"initial: {{x: {-1.5 * i}, y: 0.0, theta: 0.0}}}}\n"
+    for i in range(1, 7)
+)
+
+
+def test_in_the_path_frame_a_chain_on_an_s_curve_holds_every_slot_as_the_first(tmp_path):
+    """The point of the path frame (docs/chains.md): no follower's error grows down the chain, where in the
+    body frame it does."""
+    peaks = {}
+    for mode in ("reference, frame: path", "pose"):
+        p = tmp_path / "line6.yaml"
+        p.write_text(LINE6.replace("MODE", mode))
+        res = sim.Simulator(scenario.load(p)).run().followers
+        peaks[mode] = [res[f"f{i}"].max_error for i in range(1, 7)]
+        if mode != "pose":
+            assert all(f.final_error < 0.05 for f in res.values())
+    path, body = peaks["reference, frame: path"], peaks["pose"]
+    assert max(path) <= 2.0 * path[0], path
+    assert body[-1] > 2.0 * body[0], body  # the body frame's growth, which the path frame removes
+
+
+def test_fleet_sweep_refuses_the_path_frame_in_one_line(tmp_path):
+    from fleet.compare import run_sweep
+
+    p = tmp_path / "path.yaml"
+    p.write_text(CHAIN4.replace("MODE", "pose, frame: path"))
+    with pytest.raises(scenario.ScenarioError, match=r"formation\.frame"):
+        run_sweep(str(p), 2, tmp_path / "out")
