@@ -30,15 +30,17 @@ def _with(tmp_path: Path, name: str, section: str, law: str | None = None) -> st
     return str(p)
 
 
-@pytest.mark.parametrize("mode", ["reference", "root", "blend"])
+@pytest.mark.parametrize("mode", ["reference", "root", "blend", "reference+path"])
 def test_chain_holds_formation_close_to_fleet_sim_in_each_reference_mode(tmp_path, mode):
-    scn = _with(tmp_path, mode, f"formation: {{reference: {mode}}}", law="virtual_tracking")
+    src, _, frame = mode.partition("+")
+    section = f"formation: {{reference: {src}, frame: {frame or 'body'}}}"
+    scn = _with(tmp_path, src + frame, section, law="virtual_tracking")
     _holds_formation_close_to_sim(scn, tmp_path, 10.0)
     rec = record.read(tmp_path / "up" / "run.mcap")
     f3 = rec.formations["f3"]
     ok = np.asarray(f3["state"]) == "ok"
     # the mode was used, not its fallback: f3 (two below the root) reports the source in most ok records
-    assert np.mean(np.asarray(f3["source"])[ok] == mode) > 0.9
+    assert np.mean(np.asarray(f3["source"])[ok] == src) > 0.9
 
 
 def test_reattach_after_sigkill_of_a_middle_robot_keeps_the_orphans_moving_on_the_robot_above(tmp_path):
