@@ -465,3 +465,10 @@ def test_the_new_decoders_raise_only_message_error_on_anything():
                 decode(data)
 
     check()
+
+
+def test_reconfig_is_pure_and_of_the_library():
+    from test_layers import APP, IO, MODULES, _is
+
+    found = MODULES["fleet.reconfig"]
+    assert not [m for m in found if _is(m, IO) or _is(m, APP)], found
