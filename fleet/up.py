@@ -575,6 +575,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
         finally:
             for x in subs:
                 x.undeclare()
+            (out / CONTROL_FILE).unlink(missing_ok=True)  # the run is over: `fleet set` says so, without a wait
     problems = [f"agent {a.label} (pid {a.proc.pid}) {a.died} at t = {a.died_t:.2f} s" for a in dead]
     problems += ended_badly
     mcap = out / "run.mcap"
