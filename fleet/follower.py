@@ -203,9 +203,13 @@ class FollowerCore:
         root_changed = root_changed and self.mode == "root" and not a.leader_is_root
         self.pending = (own_changed, root_changed) if own_changed or root_changed else None
 
-    def _begin(self, now: float, leader: PoseMsg | None, own: PoseMsg | None, root: PoseMsg | None) -> None:
-        """Start the pending transitions from where this follower is at ``now``, relative to its leader (and
-        to the root), once those poses are fresh; until then the change waits (the tick is in failsafe)."""
+    def _begin(
+        self, now: float, leader: PoseMsg | None, own: PoseMsg | None, root: PoseMsg | None, ref: PoseMsg | None
+    ) -> None:
+        """Start the pending transitions from where this follower is at ``now``, relative to what its slot is
+        placed on (its leader's pose, or in reference and blend modes the leader's reference or the point
+        between, when fresh; the root), once those poses are fresh; until then the change waits (the tick
+        is in failsafe)."""
         assert self.pending is not None
         own_changed, root_changed = self.pending
         if own is None or not fresh(own, now, self.stale_after):
@@ -219,7 +223,13 @@ class FollowerCore:
             r = relative_coordinates(xl, yl, thl, xo, yo, tho)
             return r.lx, r.ly
 
-        rl = rel(leader) if own_changed else None
+        src = leader
+        if not self.leader_is_root and self.mode in ("reference", "blend") and fresh(ref, now, self.stale_after):
+            if self.mode == "reference":
+                src = ref
+            elif leader is not None and fresh(leader, now, self.stale_after):
+                src = self._blend(now, ref, leader)  # type: ignore[arg-type]
+        rl = rel(src) if own_changed else None
         rr = rel(root) if root_changed else None
         if (own_changed and rl is None) or (root_changed and rr is None):
             return
@@ -253,7 +263,7 @@ class FollowerCore:
         dt = self.period if self.last_now is None else min(max(now - self.last_now, 0.0), 2.0 * self.period)
         self.last_now = now
         if self.pending is not None:
-            self._begin(now, leader, own, root)
+            self._begin(now, leader, own, root, ref)
         stale_after = self.stale_after
         src, off_p, anchor, source, flag = leader, self.offset, self.leader, "pose", ""
         if own is None or now - own.stamp > stale_after:

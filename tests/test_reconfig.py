@@ -330,7 +330,7 @@ def _as_scenario(sc: scenario.Scenario, tree: reconfig.Tree) -> scenario.Scenari
     return sc.model_copy(update={"robots": robots, "changes": []})
 
 
-@pytest.mark.parametrize("reference", ["pose", "root"])
+@pytest.mark.parametrize("reference", ["pose", "root", "reference", "blend"])
 @pytest.mark.parametrize("on_lost", ["stop", "reattach"])
 def test_switch_gives_the_core_the_place_a_core_built_on_the_new_tree_has(reference, on_lost):
     from fleet import build
@@ -358,7 +358,7 @@ def test_switch_gives_the_core_the_place_a_core_built_on_the_new_tree_has(refere
         assert core.pending is not None
         lead = PoseMsg(30.0, 0.0, 0.0, 0.0, 0.3, 0.0, 30.0)
         own = PoseMsg(30.0, -2.0, 0.5, 0.0, 0.3, 0.0, 30.0)
-        tick = core.step(30.0, lead, own, neighbours=(), root=lead)
+        tick = core.step(30.0, lead, own, neighbours=(), root=lead, ref=lead)
         assert core.pending is None and "transition" in tick.record.note
         src = core.root_offset if reference == "root" and not core.leader_is_root else core.offset
         d = src.at(30.0)
