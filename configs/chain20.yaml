@@ -4,8 +4,10 @@
 # tail (the last 20 %) is on the straight.  Limits of a small indoor rover: |v| <= 1.2 m/s,
 # |w| <= 2 rad/s, |dv/dt| <= 1.5 m/s^2, |dw/dt| <= 6 rad/s^2.
 #
-# formation.reference chooses where each slot is placed (docs/chains.md): try
-#   fleet sim configs/chain20.yaml --out runs/c20          # pose, as the paper
+# Slots are placed on each predecessor's reference and read along the trail it drove
+# (formation: reference, frame path; docs/chains.md): every follower then peaks at the first
+# follower's 0.08 m.  The paper's way (reference: pose, frame: body) grows to ~3 m down the chain:
+#   fleet sim configs/chain20.yaml --out runs/c20
 #   python bench/chains.py                                  # every mode, law and length
 name: chain20
 step: 0.01
@@ -14,7 +16,7 @@ control:
   law: virtual_tracking
   limits: {v_max: 1.2, w_max: 2.0, a_max: 1.5, alpha_max: 6.0}
 safety: {min_distance: 0.5}
-formation: {reference: pose}
+formation: {reference: reference, frame: path}
 robots:
   - name: leader
     initial: {x: 0.0, y: 0.0, theta: 0.0}

@@ -313,6 +313,7 @@ class FollowerCore:
             xl, yl, thl, kappa = tr.at(back)
             v_t = abs(leader.v) - back_dot
             leader = _new(PoseMsg, (leader.t, xl, yl, thl, v_t, kappa * v_t, now))
+            source += "+path"
         law = self.law
         sp = self.safe
         nbs = nearby(sp, now, own_xyt[0], own_xyt[1], neighbours) if sp is not None else []

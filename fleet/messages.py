@@ -577,7 +577,7 @@ FORMATION_DESC = {
     "law": "control law name",
     "state": "ok | leader_lost | upstream_lost | stale_pose | stopped",
     "note": "comma-separated flags: the law's (eps when (42)'s eps rule fired, singular when a singularity was guarded, ref_stopped when the slot stood still) and the safety filter's (safety when it changed the speed, blocked when no safe speed reaches the slot, slot_unreachable when the slot moves faster than v_max: its world velocity averaged over 1 s), and reattached when the slot is placed on a robot above a lost leader",
-    "source": "what the slot is placed on (formation.reference, docs/chains.md): pose (the leader's measured pose), reference (the leader's own reference), root (the root's pose through the composed offsets), blend (between the leader's reference and its pose); a follower whose reference or root is stale says pose",
+    "source": "what the slot is placed on (formation.reference, docs/chains.md): pose (the leader's measured pose), reference (the leader's own reference), root (the root's pose through the composed offsets), blend (between the leader's reference and its pose); a follower whose reference or root is stale says pose; +path when the offset is read along the trail the source drove (formation.frame: path), where lx, ly, e_theta are relative to the trail point",
     "lx": "follower x in the leader's body frame, eq. (1) [m]",
     "ly": "follower y in the leader's body frame, eq. (1) [m]",
     "lx_d": "desired lx, eq. (3) [m]",

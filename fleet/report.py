@@ -68,6 +68,24 @@ class Metrics:
         return asdict(self)
 
 
+def _min_gap(rec: Recording, follower: str, f: dict) -> float:
+    """Closest approach to the leader [m]: from the records' (lx, ly) when every slot was placed on the
+    leader's pose, else (root, reference, path frame, reattach: lx, ly are relative to something else)
+    from the recorded poses, the leader's interpolated to the follower's instants."""
+    gap = np.hypot(f["lx"], f["ly"])
+    sources, leaders = f.get("source"), f.get("leaders")
+    on_pose = (sources is None or all(x == "pose" for x in sources)) and (
+        leaders is None or all(x == f["leader"] for x in leaders)
+    )
+    lp, fp = rec.poses.get(str(f["leader"])), rec.poses.get(follower)
+    if on_pose or lp is None or fp is None or lp["t"].size < 2:
+        return float(gap.min())
+    xl, yl = np.interp(fp["t"], lp["t"], lp["x"]), np.interp(fp["t"], lp["t"], lp["y"])
+    inside = (fp["t"] >= lp["t"][0]) & (fp["t"] <= lp["t"][-1])
+    d = np.hypot(fp["x"] - xl, fp["y"] - yl)[inside]
+    return float(d.min()) if d.size else float(gap.min())
+
+
 def follower_metrics(
     rec: Recording, follower: str, tail_frac: float = TAIL_FRAC, tol: float = CONV_TOL_M, dw_eps: float = 0.0
 ) -> Metrics:
@@ -133,7 +151,7 @@ def follower_metrics(
         chatter=flips / tail_span,
         w_tv=float(np.abs(dw).sum()) / tail_span,
         conv_time=conv,
-        min_gap=float(np.hypot(f["lx"], f["ly"]).min()),
+        min_gap=_min_gap(rec, follower, f),
         lost_frac=lost,
         sat_frac=sat_frac,
         safety_frac=safety_frac,

@@ -40,7 +40,7 @@ def test_chain_holds_formation_close_to_fleet_sim_in_each_reference_mode(tmp_pat
     f3 = rec.formations["f3"]
     ok = np.asarray(f3["state"]) == "ok"
     # the mode was used, not its fallback: f3 (two below the root) reports the source in most ok records
-    assert np.mean(np.asarray(f3["source"])[ok] == src) > 0.9
+    assert np.mean(np.asarray(f3["source"])[ok] == mode) > 0.9
 
 
 def test_reattach_after_sigkill_of_a_middle_robot_keeps_the_orphans_moving_on_the_robot_above(tmp_path):
