@@ -272,8 +272,10 @@ def test_fuzz_a_running_fleet(tmp_path):
         agents = f.wait_running()
         t_end = time.time() + FUZZ_S
 
+        # Few examples a call, called again while time is left: hypothesis goes on generating up to
+        # max_examples after the time is up (seconds on a loaded machine), and the run must outlast it.
         @settings(
-            max_examples=3000,
+            max_examples=50,
             deadline=None,
             database=None,
             phases=[Phase.generate],

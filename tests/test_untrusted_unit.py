@@ -299,7 +299,9 @@ def test_seq_on_every_contract_message():
     st = messages.ControllerStatus("f1", "follower", "ok", "leader", rejected=3, seq=9)
     back = messages.decode_status(messages.encode_status(st))
     assert (back.rejected, back.seq) == (3, 9)
-    rec = messages.FormationRecord._make([0.0] * len(messages.FORMATION_NUMERIC) + ["leader", "li_xiao", "ok", "", "pose"])
+    rec = messages.FormationRecord._make(
+        [0.0] * len(messages.FORMATION_NUMERIC) + ["leader", "li_xiao", "ok", "", "pose"]
+    )
     data = messages.encode_formation(rec, seq=4)
     assert messages.decode_formation(data) == rec  # the record's fields unchanged
     assert messages.decode_formation_seq(data) == (rec, 4) and messages.decode_seq(data) == 4
