@@ -17,7 +17,7 @@ from pathlib import Path
 from fleet.cliutil import CliError, out_dir, progress_bar
 
 # Modules that add subcommands; each has add_parser(subparsers).
-SUBCOMMANDS = ["fleet.cli", "fleet.up", "fleet.compare", "fleet.repair"]
+SUBCOMMANDS = ["fleet.cli", "fleet.up", "fleet.compare", "fleet.repair", "fleet.keys"]
 
 
 def _load(path: str):

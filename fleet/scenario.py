@@ -489,6 +489,13 @@ class FleetCfg(_Strict):
         True, strict=True, description="extrapolate poses to the control instant from their timestamp, v and w"
     )
     status_rate_hz: PosNum = Field(5.0, le=100.0, description="status messages per second [Hz]")
+    zenoh_config: str | None = Field(
+        None,
+        min_length=1,
+        max_length=4096,
+        description="a Zenoh config file (JSON5, Zenoh's format) for every process of the fleet, relative to the "
+        "scenario's folder; --zenoh-config and ZENOH_CONFIG come first (docs/zenoh.md)",
+    )
 
 
 class MeasurementCfg(_Strict):

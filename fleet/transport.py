@@ -17,15 +17,19 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import socket
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import zenoh
+
+from fleet.cliutil import CliError
 
 RUN = "_run"
 
@@ -96,60 +100,206 @@ class Keys:
 
 # --------------------------------------------------------------------------- configuration
 
+ZENOH_CONFIG_ENV = "ZENOH_CONFIG"  # zenoh's own variable (zenoh.Config.from_env)
+DEFAULT_CONNECT_TIMEOUT_S = 5.0
+LEASE_MS = 1000  # a frozen peer is noticed after the lease; 1 s instead of zenoh's 10 s (liveliness DELETE)
+_ZENOH_LEASE_MS = 10_000  # zenoh's default lease: a file that leaves it gets ours
+
+
+class ConfigError(CliError):
+    """A Zenoh config file, keystore or transport flag that cannot be used: one line naming it (exit 2)."""
+
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    """The transport flags every process shares."""
+    """The transport flags every process shares (how they combine with a config file: docs/zenoh.md)."""
     g = p.add_argument_group("Zenoh transport")
+    g.add_argument(
+        "--zenoh-config",
+        default=None,
+        metavar="FILE",
+        help=f"a Zenoh config file (JSON5, Zenoh's format); default ${ZENOH_CONFIG_ENV}, then the scenario's "
+        "fleet.zenoh_config. The flags below are applied on top",
+    )
+    g.add_argument(
+        "--secure",
+        default=None,
+        metavar="KEYSTORE",
+        help="mutual TLS and access control with this agent's certificate from KEYSTORE (`fleet keys init`)",
+    )
     g.add_argument(
         "--mode",
         choices=("peer", "client", "router"),
-        default="peer",
-        help="Zenoh mode (default: peer for agents, router for fleet up)",
+        default=None,
+        help="Zenoh mode (default: the config file's, else peer for agents and router for fleet up)",
     )
     g.add_argument(
         "--connect",
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help="endpoint to connect to, e.g. tcp/10.0.0.5:7447",
+        help="endpoint to connect to, e.g. tcp/10.0.0.5:7447 (replaces the config file's)",
     )
     g.add_argument(
-        "--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on, e.g. tcp/0.0.0.0:7447"
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (replaces the config file's)",
     )
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
     g.add_argument(
-        "--connect-timeout", type=float, default=5.0, metavar="S", help="give up on --connect after S seconds"
+        "--connect-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help=f"give up on --connect after S seconds (default: the file's, else {DEFAULT_CONNECT_TIMEOUT_S:g})",
+    )
+    g.add_argument(
+        "--log-level",
+        default=None,
+        metavar="LEVEL",
+        help="Zenoh's own log (error, warn, info, debug, trace, or a RUST_LOG filter); RUST_LOG wins when set",
     )
 
 
+def init_log(level: str | None) -> None:
+    """Turn Zenoh's logging on (to stderr) when ``level`` is given or ``RUST_LOG`` is set; else leave it off."""
+    if level is not None or os.environ.get("RUST_LOG"):
+        zenoh.init_log_from_env_or(level or "error")
+
+
+def _get(conf: zenoh.Config, key: str) -> Any:
+    return json.loads(conf.get_json(key))
+
+
+def load_file(path: str | Path, what: str = "--zenoh-config") -> zenoh.Config:
+    """A Zenoh config file (JSON5 or YAML, Zenoh's format); a ConfigError naming it when it cannot be used."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{what} {p}: {'is a directory' if p.is_dir() else 'no such file'}; want a Zenoh JSON5 file")
+    try:
+        conf = zenoh.Config.from_file(str(p))
+    except zenoh.ZError as e:
+        raise ConfigError(f"{what} {p}: not a Zenoh config: {_first_line(e)}") from None
+    check_tls_files(conf, f"{what} {p}")
+    return conf
+
+
+TLS_FILES = (
+    "root_ca_certificate",
+    "connect_certificate",
+    "connect_private_key",
+    "listen_certificate",
+    "listen_private_key",
+)
+
+
+def check_tls_files(conf: zenoh.Config, where: str) -> None:
+    """Every TLS file the config names can be read: else one line naming it (zenoh would say less, later)."""
+    for k in TLS_FILES:
+        v = _get(conf, f"transport/link/tls/{k}")
+        if isinstance(v, str):
+            try:
+                with open(v, "rb"):
+                    pass
+            except OSError as e:
+                raise ConfigError(f"{v}: cannot read ({e.strerror}): transport/link/tls/{k} of {where}") from None
+
+
+def user_config(flag: str | None, scenario_file: Path | None = None) -> tuple[zenoh.Config | None, str]:
+    """The config file a process starts from, and where it came from: ``--zenoh-config``, else ``$ZENOH_CONFIG``,
+    else the scenario's ``fleet.zenoh_config`` (already resolved against the scenario's folder), else none."""
+    if flag is not None:
+        return load_file(flag), f"--zenoh-config {flag}"
+    env = os.environ.get(ZENOH_CONFIG_ENV)
+    if env:
+        return load_file(env, ZENOH_CONFIG_ENV), f"{ZENOH_CONFIG_ENV}={env}"
+    if scenario_file is not None:
+        return load_file(scenario_file, "fleet.zenoh_config"), f"fleet.zenoh_config {scenario_file}"
+    return None, ""
+
+
 def make_config(
-    mode: str = "peer",
+    mode: str | None = "peer",
     connect: Iterable[str] = (),
     listen: Iterable[str] = (),
     multicast: bool = False,
-    connect_timeout: float = 5.0,
+    connect_timeout: float | None = None,
+    base: zenoh.Config | None = None,
+    default_mode: str = "peer",
 ) -> zenoh.Config:
+    """The project's settings on top of ``base`` (a config file's, or zenoh's defaults).
+
+    A flag that is given always wins (``mode``, ``connect`` and ``listen`` replace the file's); a project
+    default (mode ``default_mode``, multicast scouting off, a 1 s lease, the connect timeout and exit on
+    failure) is applied only where the file leaves zenoh's default."""
     connect, listen = list(connect), list(listen)
-    conf = zenoh.Config()
+    conf = base if base is not None else zenoh.Config()
     try:
-        conf.insert_json5("mode", json.dumps(mode))
-        conf.insert_json5("scouting/multicast/enabled", "true" if multicast else "false")
+        if mode is not None or _get(conf, "mode") is None:
+            conf.insert_json5("mode", json.dumps(mode or default_mode))
+        if multicast or _get(conf, "scouting/multicast/enabled") is None:
+            conf.insert_json5("scouting/multicast/enabled", "true" if multicast else "false")
         if connect:
             conf.insert_json5("connect/endpoints", json.dumps(connect))
-            ms = max(1, round(connect_timeout * 1000))
-            conf.insert_json5("connect/timeout_ms", json.dumps({"router": ms, "peer": ms, "client": ms}))
-            conf.insert_json5("connect/exit_on_failure", json.dumps({"router": True, "peer": True, "client": True}))
+        if _get(conf, "connect/endpoints"):
+            if connect_timeout is not None or _get(conf, "connect/timeout_ms") is None:
+                ms = max(1, round((connect_timeout or DEFAULT_CONNECT_TIMEOUT_S) * 1000))
+                conf.insert_json5("connect/timeout_ms", json.dumps({"router": ms, "peer": ms, "client": ms}))
+            if _get(conf, "connect/exit_on_failure") is None:
+                conf.insert_json5("connect/exit_on_failure", json.dumps({"router": True, "peer": True, "client": True}))
         if listen:
             conf.insert_json5("listen/endpoints", json.dumps(listen))
-        # A frozen peer is noticed after the lease; 1 s instead of 10 s (liveliness DELETE).
-        conf.insert_json5("transport/link/tx/lease", "1000")
+        if _get(conf, "transport/link/tx/lease") == _ZENOH_LEASE_MS:
+            conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     except zenoh.ZError as e:
         raise TransportError(f"bad Zenoh configuration: {_first_line(e)}") from None
     return conf
 
 
-def config_from_args(a: argparse.Namespace) -> zenoh.Config:
-    return make_config(a.mode, a.connect, a.listen, a.multicast, a.connect_timeout)
+def listen_endpoints(conf: zenoh.Config) -> list[str]:
+    """The endpoints ``conf`` listens on, when a file or a flag set them (zenoh's per-mode default: [])."""
+    v = _get(conf, "listen/endpoints")
+    return [str(x) for x in v] if isinstance(v, list) else []
+
+
+def secure_config(keystore: str | Path, cn: str) -> zenoh.Config:
+    """Agent ``cn``'s config from ``keystore`` (``fleet.keys``), checked, its file paths resolved there."""
+    from fleet import keys
+
+    ks = Path(keystore)
+    keys.check(ks, cn)
+    conf = load_file(keys.agent_config_path(ks, cn), "--secure")  # paths relative to the keystore: not checked yet
+    keys.resolve_tls_paths(conf, ks)
+    check_tls_files(conf, f"--secure {ks}")
+    return conf
+
+
+def scenario_file(sc: Any, scenario_path: str | Path) -> Path | None:
+    """The scenario's ``fleet.zenoh_config``, resolved against the scenario file's folder (None when unset)."""
+    f = sc.fleet.zenoh_config
+    return None if f is None else Path(scenario_path).parent / f
+
+
+def config_from_args(
+    a: argparse.Namespace, cn: str = "", scenario_file: Path | None = None, default_mode: str = "peer"
+) -> zenoh.Config:
+    """A process's Zenoh config from its flags: ``--secure`` (agent ``cn``'s keystore config) or the user's config
+    file (``user_config``), with the flags on top (``make_config``)."""
+    secure = getattr(a, "secure", None)
+    flag = getattr(a, "zenoh_config", None)
+    if secure is not None:
+        if flag is not None:
+            raise ConfigError("--secure and --zenoh-config: give one (a keystore holds each agent's Zenoh config)")
+        sconf = secure_config(secure, cn)
+        want = _get(sconf, "mode")
+        if a.mode is not None and a.mode != want:
+            # A peer would also talk to other peers directly, past the router that enforces the access policy.
+            raise ConfigError(f"--secure runs this process in {want} mode (the keystore's); --mode {a.mode} cannot")
+        base: zenoh.Config | None = sconf
+    else:
+        base, _ = user_config(flag, scenario_file)
+    return make_config(a.mode, a.connect, a.listen, a.multicast, a.connect_timeout, base, default_mode)
 
 
 def _first_line(e: BaseException) -> str:

@@ -39,6 +39,7 @@ from typing import Any
 from fleet import formation, messages, transport
 from fleet.cliutil import out_dir
 from fleet.clock import SignalFlag, ns
+from fleet.keys import SUPERVISOR
 
 STARTUP_TIMEOUT_S = 60.0
 START_DELAY_S = 0.3
@@ -283,25 +284,37 @@ def cmd_up(args: argparse.Namespace) -> int:
     stats_dir = out_dir(args.stats, "--stats") if args.stats else None
     for stale in ("agents.json", "run.mcap"):
         (out / stale).unlink(missing_ok=True)
-    listen = args.listen or [f"tcp/127.0.0.1:{transport.free_port()}"]
+    from fleet.agents.common import agent_cn
+
+    transport.init_log(args.log_level)
+    keystore = _keystore(args)
+    base: Any
+    if keystore is not None:
+        if args.agent_zenoh_config is not None:
+            raise transport.ConfigError(
+                "--secure and --agent-zenoh-config: give one (the keystore holds every agent's)"
+            )
+        base = transport.secure_config(keystore, SUPERVISOR)
+        _check_keystore_agents(keystore, [agent_cn(k, n) for n, k in _plan(sc, args, names, local)[0]])
+    else:
+        base, _ = transport.user_config(args.zenoh_config, transport.scenario_file(sc, args.scenario))
+    if args.agent_zenoh_config is not None:
+        transport.load_file(args.agent_zenoh_config, "--agent-zenoh-config")  # a bad file: said here, once
+    # The router's endpoints: --listen, else the config file's, else a free port on loopback (TLS with --secure).
+    file_listen = transport.listen_endpoints(base) if base is not None else []
+    scheme = "tls" if keystore is not None else "tcp"
+    listen = args.listen or file_listen or [f"{scheme}/127.0.0.1:{transport.free_port()}"]
     endpoint = _agent_endpoint(listen)
     keys = transport.Keys(sc.fleet.namespace)
-    conf = transport.make_config(args.mode, args.connect, listen, args.multicast, args.connect_timeout)
+    if keystore is not None and args.mode not in (None, "router"):
+        raise transport.ConfigError(
+            f"--secure runs fleet up as the router that enforces the policy; --mode {args.mode} cannot"
+        )
+    conf = transport.make_config(
+        args.mode, args.connect, listen, args.multicast, args.connect_timeout, base, default_mode="router"
+    )
 
-    from fleet.agents.common import controller_kind, robot_kinds
-
-    plan: list[tuple[str, str]] = []
-    if not args.no_recorder:
-        plan.append((transport.RUN, "recorder"))
-    order = formation.order(sc.leaders)
-    plan += [(n, robot_kinds(sc, n)[0]) for n in order if n in local]
-    plan += [(n, controller_kind(sc, n)) for n in order if n in local]
-    expected = [(n, k) for n in order for k in robot_kinds(sc, n)]
-    if not args.no_recorder:
-        expected.append((transport.RUN, "recorder"))
-    if args.foxglove is not None:
-        plan.append((transport.RUN, "foxglove_live"))
-        expected.append((transport.RUN, "foxglove_live"))
+    plan, expected = _plan(sc, args, names, local)
 
     stop = SignalFlag()  # set by the signal handler: no lock (fleet.clock.interrupt says why)
     why = {"signal": ""}
@@ -327,6 +340,12 @@ def cmd_up(args: argparse.Namespace) -> int:
             else:
                 cmd += ["--name", name]
             cmd += ["--connect", endpoint, "--connect-timeout", "10", "--exit-with-parent"]
+            if keystore is not None:
+                cmd += ["--secure", str(keystore)]
+            elif args.agent_zenoh_config is not None:
+                cmd += ["--zenoh-config", args.agent_zenoh_config]
+            if args.log_level is not None:
+                cmd += ["--log-level", args.log_level]
             if stats_dir is not None:
                 cmd += ["--stats", str(stats_dir / f"{name}.{kind}.json")]
             log = out / "logs" / f"{name}.{kind}.log"
@@ -346,6 +365,46 @@ def cmd_up(args: argparse.Namespace) -> int:
             _terminate(left, 3.0, [])
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def _plan(
+    sc: Any, args: argparse.Namespace, names: list[str], local: list[str]
+) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
+    """(the agents to start here, every token to wait for), each as (robot or ``_run``, kind)."""
+    from fleet.agents.common import controller_kind, robot_kinds
+
+    plan: list[tuple[str, str]] = []
+    if not args.no_recorder:
+        plan.append((transport.RUN, "recorder"))
+    order = formation.order(sc.leaders)
+    plan += [(n, robot_kinds(sc, n)[0]) for n in order if n in local]
+    plan += [(n, controller_kind(sc, n)) for n in order if n in local]
+    expected = [(n, k) for n in order for k in robot_kinds(sc, n)]
+    if not args.no_recorder:
+        expected.append((transport.RUN, "recorder"))
+    if args.foxglove is not None:
+        plan.append((transport.RUN, "foxglove_live"))
+        expected.append((transport.RUN, "foxglove_live"))
+    return plan, expected
+
+
+def _keystore(args: argparse.Namespace) -> Path | None:
+    if args.secure is None:
+        return None
+    if args.zenoh_config is not None:
+        raise transport.ConfigError(
+            "--secure and --zenoh-config: give one (the keystore holds fleet up's Zenoh config)"
+        )
+    return Path(args.secure)
+
+
+def _check_keystore_agents(keystore: Path, cns: list[str]) -> None:
+    """Every agent fleet up starts has its certificate: a missing one is said now, naming its file, not as an
+    agent that died at startup."""
+    from fleet import keys
+
+    for cn in cns:
+        keys.check(keystore, cn)
 
 
 @dataclass
@@ -569,8 +628,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"give up when agents are not up after S seconds (default {STARTUP_TIMEOUT_S:g}; with mavlink robots, "
         "their connect_timeout + arm_timeout + 15)",
     )
+    p.add_argument(
+        "--agent-zenoh-config",
+        default=None,
+        metavar="FILE",
+        help="the Zenoh config file of the agents fleet up starts (their --zenoh-config; --connect to the router "
+        "is applied on top)",
+    )
     transport.add_args(p)
-    p.set_defaults(func=cmd_up, mode="router")
+    p.set_defaults(func=cmd_up)
 
     p = sub.add_parser(
         "agent",

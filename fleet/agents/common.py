@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 from fleet import messages, transport
+from fleet.cliutil import CliError
 from fleet.clock import Clock, WallClock, interrupt, ns
 from fleet.scenario import Scenario
 
@@ -82,6 +83,13 @@ class AgentConfig:
 
 def controller_kind(sc: Scenario, robot: str) -> str:
     return "leader" if sc.robot(robot).leader is None else "follower"
+
+
+def agent_cn(kind: str, name: str) -> str:
+    """The agent's certificate common name in a keystore (``fleet.keys``): ``<robot>.<kind>``, ``_run.<kind>``."""
+    from fleet.keys import cn_of
+
+    return cn_of(transport.RUN if kind in RUN_KINDS else name, kind)
 
 
 def robot_kinds(sc: Scenario, robot: str) -> tuple[str, str]:
@@ -394,7 +402,7 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
         scenario=sc,
         scenario_path=a.scenario,
         name=name,
-        conf=transport.config_from_args(a),
+        conf=transport.config_from_args(a, agent_cn(kind, name), transport.scenario_file(sc, a.scenario)),
         start_at=a.start_at,
         stats=Path(a.stats) if a.stats else None,
         exit_with_parent=a.exit_with_parent,
@@ -413,10 +421,11 @@ def run(kind: str, a: argparse.Namespace) -> int:
     from fleet.scenario import ScenarioError
 
     try:
+        transport.init_log(getattr(a, "log_level", None))
         cfg = config_from_args(kind, a)
         mod = importlib.import_module(f"fleet.agents.{kind}")
         return int(mod.main(cfg) or 0)
-    except (ScenarioError, ValueError) as e:
+    except (ScenarioError, ValueError, CliError) as e:  # CliError: a config file, keystore or certificate
         print(f"error: {e}", file=sys.stderr)
         return 2
     except transport.TransportError as e:
