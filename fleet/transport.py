@@ -172,7 +172,7 @@ def _get(conf: zenoh.Config, key: str) -> Any:
     return json.loads(conf.get_json(key))
 
 
-def load_file(path: str | Path, what: str = "--zenoh-config") -> zenoh.Config:
+def load_file(path: str | Path, what: str = "--zenoh-config", check_files: bool = True) -> zenoh.Config:
     """A Zenoh config file (JSON5 or YAML, Zenoh's format); a ConfigError naming it when it cannot be used."""
     p = Path(path)
     if not p.is_file():
@@ -181,7 +181,8 @@ def load_file(path: str | Path, what: str = "--zenoh-config") -> zenoh.Config:
         conf = zenoh.Config.from_file(str(p))
     except zenoh.ZError as e:
         raise ConfigError(f"{what} {p}: not a Zenoh config: {_first_line(e)}") from None
-    check_tls_files(conf, f"{what} {p}")
+    if check_files:
+        check_tls_files(conf, f"{what} {p}")
     return conf
 
 
@@ -269,7 +270,7 @@ def secure_config(keystore: str | Path, cn: str) -> zenoh.Config:
 
     ks = Path(keystore)
     keys.check(ks, cn)
-    conf = load_file(keys.agent_config_path(ks, cn), "--secure")  # paths relative to the keystore: not checked yet
+    conf = load_file(keys.agent_config_path(ks, cn), "--secure", check_files=False)  # paths relative to the keystore
     keys.resolve_tls_paths(conf, ks)
     check_tls_files(conf, f"--secure {ks}")
     return conf
