@@ -55,7 +55,9 @@ FILE_TIERS = {
     "test_record_memory.py": "unit",
     "test_report.py": "unit",
     "test_scenario_errors.py": "unit",  # (mixed) the CLI tests take fleet_cmd
-    "test_scenario_fuzz.py": "unit",  # (mixed) the process test takes fleet_cmd
+    "test_scenario_fuzz.py": "unit",
+    "test_secure.py": "system",
+    "test_secure_keys.py": "unit",  # (mixed) the process test takes fleet_cmd
     "test_safety.py": "unit",
     "test_safety_fleet.py": "system",
     "test_schedule.py": "unit",
@@ -68,6 +70,7 @@ FILE_TIERS = {
     "test_lost_messages.py": "system",
     "test_repair.py": "system",
     "test_repair_cut.py": "unit",
+    "test_zenoh_config.py": "unit",  # (mixed) the CLI's errors take fleet_cmd
     "test_zenoh_fleet.py": "system",
 }
 
