@@ -163,7 +163,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def init_log(level: str | None) -> None:
-    """Turn Zenoh's logging on (to stderr) when ``level`` is given or ``RUST_LOG`` is set; else leave it off."""
+    """Turn Zenoh's logging on (zenoh writes it on stdout) when ``level`` is given or ``RUST_LOG`` is set; else leave it off."""
     if level is not None or os.environ.get("RUST_LOG"):
         zenoh.init_log_from_env_or(level or "error")
 

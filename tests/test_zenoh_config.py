@@ -1,0 +1,184 @@
+"""A Zenoh config from the user (``--zenoh-config``, ``ZENOH_CONFIG``, the scenario's ``fleet.zenoh_config``) and
+the project's flags on top (docs/zenoh.md, "Zenoh configuration"): how they combine, and the one-line errors.
+
+The combining is in-process (a ``zenoh.Config`` is built, no session opened); the CLI's errors run the CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from conftest import CONFIGS, ROOT
+from fleet import keys, scenario, transport
+
+CLIENT_FILE = """{
+  // a user's own file, Zenoh's format
+  mode: "client",
+  connect: { endpoints: ["tcp/10.1.2.3:7447"], timeout_ms: { client: 2500 } },
+  scouting: { multicast: { enabled: true } },
+  transport: { link: { tx: { lease: 3000 } } },
+}
+"""
+
+
+def _get(conf, key):
+    return json.loads(conf.get_json(key))
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    transport.add_args(p)
+    return p.parse_args(list(argv))
+
+
+@pytest.fixture
+def client_file(tmp_path) -> Path:
+    f = tmp_path / "client.json5"
+    f.write_text(CLIENT_FILE)
+    return f
+
+
+def test_without_a_file_the_project_defaults_hold():
+    conf = transport.config_from_args(_args())
+    assert _get(conf, "mode") == "peer"
+    assert _get(conf, "scouting/multicast/enabled") is False
+    assert _get(conf, "transport/link/tx/lease") == transport.LEASE_MS
+    conf = transport.config_from_args(_args("--connect", "tcp/127.0.0.1:1"))
+    assert _get(conf, "connect/timeout_ms")["peer"] == 5000
+    assert _get(conf, "connect/exit_on_failure") == {"router": True, "peer": True, "client": True}
+
+
+def test_the_file_keeps_what_it_sets_when_no_flag_is_given(client_file, monkeypatch):
+    monkeypatch.delenv("ZENOH_CONFIG", raising=False)
+    conf = transport.config_from_args(_args("--zenoh-config", str(client_file)))
+    assert _get(conf, "mode") == "client"
+    assert _get(conf, "connect/endpoints") == ["tcp/10.1.2.3:7447"]
+    assert _get(conf, "connect/timeout_ms")["client"] == 2500
+    assert _get(conf, "scouting/multicast/enabled") is True
+    assert _get(conf, "transport/link/tx/lease") == 3000
+    # what the file leaves to zenoh's defaults gets the project's
+    assert _get(conf, "connect/exit_on_failure")["client"] is True
+
+
+def test_flags_given_win_over_the_file(client_file):
+    conf = transport.config_from_args(
+        _args(
+            "--zenoh-config",
+            str(client_file),
+            "--mode",
+            "peer",
+            "--connect",
+            "tcp/127.0.0.1:9",
+            "--listen",
+            "tcp/127.0.0.1:0",
+            "--connect-timeout",
+            "1.5",
+        )  # fmt: skip
+    )
+    assert _get(conf, "mode") == "peer"
+    assert _get(conf, "connect/endpoints") == ["tcp/127.0.0.1:9"]  # replaced, not appended
+    assert _get(conf, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert _get(conf, "connect/timeout_ms")["client"] == 1500
+
+
+def test_fleet_up_is_a_router_unless_the_file_or_the_flag_says_otherwise(client_file):
+    assert _get(transport.config_from_args(_args(), default_mode="router"), "mode") == "router"
+    conf = transport.config_from_args(_args("--zenoh-config", str(client_file)), default_mode="router")
+    assert _get(conf, "mode") == "client"
+
+
+def test_zenoh_config_variable_then_the_scenarios_file(client_file, tmp_path, monkeypatch):
+    peer = tmp_path / "sub" / "peer.json5"
+    peer.parent.mkdir()
+    peer.write_text('{mode: "peer", transport: {link: {tx: {lease: 4000}}}}')
+    scn = tmp_path / "sub" / "s.yaml"
+    scn.write_text((CONFIGS / "chain5.yaml").read_text() + "\nfleet: {zenoh_config: peer.json5}\n")
+    sc = scenario.load(scn)
+    assert transport.scenario_file(sc, scn) == peer  # relative to the scenario's folder
+    monkeypatch.delenv("ZENOH_CONFIG", raising=False)
+    conf = transport.config_from_args(_args(), scenario_file=transport.scenario_file(sc, scn))
+    assert _get(conf, "transport/link/tx/lease") == 4000
+    monkeypatch.setenv("ZENOH_CONFIG", str(client_file))  # the variable comes before the scenario's file
+    conf = transport.config_from_args(_args(), scenario_file=transport.scenario_file(sc, scn))
+    assert _get(conf, "mode") == "client"
+    other = tmp_path / "flag.json5"
+    other.write_text('{mode: "router"}')  # the flag comes before both
+    conf = transport.config_from_args(_args("--zenoh-config", str(other)), scenario_file=peer)
+    assert _get(conf, "mode") == "router"
+
+
+def test_a_bad_file_is_one_error_naming_it(tmp_path, monkeypatch):
+    monkeypatch.delenv("ZENOH_CONFIG", raising=False)
+    with pytest.raises(transport.ConfigError, match=r"--zenoh-config .*nope\.json5: no such file"):
+        transport.config_from_args(_args("--zenoh-config", str(tmp_path / "nope.json5")))
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{mode: ")
+    with pytest.raises(transport.ConfigError, match=r"bad\.json5: not a Zenoh config"):
+        transport.config_from_args(_args("--zenoh-config", str(bad)))
+    unknown = tmp_path / "unknown.json5"
+    unknown.write_text('{mood: "client"}')
+    with pytest.raises(transport.ConfigError, match=r"unknown\.json5: not a Zenoh config"):
+        transport.config_from_args(_args("--zenoh-config", str(unknown)))
+    tls = tmp_path / "tls.json5"
+    tls.write_text('{transport: {link: {tls: {root_ca_certificate: "/no/such/ca.pem"}}}}')
+    with pytest.raises(transport.ConfigError, match=r"/no/such/ca\.pem: cannot read .*root_ca_certificate"):
+        transport.config_from_args(_args("--zenoh-config", str(tls)))
+    monkeypatch.setenv("ZENOH_CONFIG", str(tmp_path / "gone.json5"))
+    with pytest.raises(transport.ConfigError, match=r"ZENOH_CONFIG .*gone\.json5: no such file"):
+        transport.config_from_args(_args())
+
+
+def test_secure_excludes_another_file_and_a_peer_mode(tmp_path, client_file):
+    ks = tmp_path / "keys"
+    keys.init(scenario.load(CONFIGS / "chain5.yaml"), ks)
+    conf = transport.config_from_args(_args("--secure", str(ks)), "f1.follower")
+    assert _get(conf, "mode") == "client" and _get(conf, "transport/link/tls/enable_mtls") is True
+    with pytest.raises(transport.ConfigError, match="give one"):
+        transport.config_from_args(_args("--secure", str(ks), "--zenoh-config", str(client_file)), "f1.follower")
+    with pytest.raises(transport.ConfigError, match="--mode peer cannot"):
+        transport.config_from_args(_args("--secure", str(ks), "--mode", "peer"), "f1.follower")
+
+
+# --------------------------------------------------------------------------- the CLI (processes)
+
+
+def _run(fleet_cmd, *argv: str, env=None) -> subprocess.CompletedProcess:
+    return subprocess.run([*fleet_cmd, *argv], cwd=ROOT, capture_output=True, text=True, timeout=60, env=env)
+
+
+def test_cli_bad_certificate_or_config_is_one_line_naming_the_file_exit_2(fleet_cmd, tmp_path):
+    chain5 = str(CONFIGS / "chain5.yaml")
+    ks = tmp_path / "keys"
+    p = _run(fleet_cmd, "keys", "init", chain5, "--out", str(ks))
+    assert p.returncode == 0, p.stderr
+    (ks / "f1.follower.pem").write_text("garbage\n")
+    (ks / "f2.sim_robot.key").unlink()
+    cases = [
+        (["agent", "follower", "--scenario", chain5, "--name", "f1", "--secure", str(ks)], "f1.follower.pem: not a PEM"),
+        (["agent", "sim_robot", "--scenario", chain5, "--name", "f2", "--secure", str(ks)], "f2.sim_robot.key: missing"),
+        (["up", chain5, "--out", str(tmp_path / "up"), "--secure", str(ks)], "f2.sim_robot.key: missing"),  # robots first
+        (["agent", "recorder", "--scenario", chain5, "--out", str(tmp_path / "r"), "--zenoh-config", str(tmp_path / "x")], "x: no such file"),
+        (["up", chain5, "--out", str(tmp_path / "up"), "--zenoh-config", str(tmp_path / "y.json5")], "y.json5: no such file"),
+        (["keys", "init", chain5, "--out", str(ks)], "never overwritten"),
+    ]  # fmt: skip
+    for argv, what in cases:
+        p = _run(fleet_cmd, *argv)
+        lines = p.stderr.strip().splitlines()
+        assert p.returncode == 2 and len(lines) == 1 and what in lines[0], (argv, p.returncode, p.stderr)
+        assert "Traceback" not in p.stderr
+
+
+def test_cli_log_level_turns_zenohs_log_on(fleet_cmd, tmp_path):
+    chain5 = str(CONFIGS / "chain5.yaml")
+    # An agent that cannot reach its router: zenoh's own log says what it tried, with --log-level.
+    argv = ["agent", "sim_robot", "--scenario", chain5, "--name", "f1", "--connect", "tcp/127.0.0.1:1"]
+    quiet = _run(fleet_cmd, *argv, "--connect-timeout", "0.5")
+    loud = _run(fleet_cmd, *argv, "--connect-timeout", "0.5", "--log-level", "debug")
+    assert quiet.returncode == loud.returncode == 1
+    # zenoh writes its log on stdout (an agent's log file under fleet up)
+    assert "zenoh::" not in quiet.stdout + quiet.stderr
+    assert "DEBUG" in loud.stdout and "zenoh::" in loud.stdout
