@@ -85,7 +85,7 @@ class Hosts:
             _ip("-n", name, "link", "set", "lo", "up")
         wan = self.ns["wan"]
         self.exec_ok("wan", "sysctl", "-qw", "net.ipv4.ip_forward=0")
-        for i, h in enumerate(HOSTS, start=1):
+        for h in HOSTS:
             end_h, end_w = f"v{tag}{h}", f"w{tag}{h}"  # <= 15 characters: IFNAMSIZ
             _ip("-n", self.ns[h], "link", "add", end_h, "type", "veth", "peer", "name", end_w, "netns", wan)
             _ip("-n", self.ns[h], "addr", "add", f"{self.addr(h)}/24", "dev", end_h)
@@ -125,7 +125,14 @@ class Hosts:
     def proxy(self, host: str, delay_ms: float = 0.0, jitter_ms: float = 0.0, to: str = "a") -> Proxy:
         """The link from ``host`` to host ``to``'s router: a proxy in the wan on ``host``'s side."""
         argv = [sys.executable, str(PROXY), "--listen", f"{self.wan_addr(host)}:{ROUTER_PORT}"]
-        argv += ["--target", f"{self.addr(to)}:{ROUTER_PORT}", "--delay-ms", str(delay_ms), "--jitter-ms", str(jitter_ms)]
+        argv += [
+            "--target",
+            f"{self.addr(to)}:{ROUTER_PORT}",
+            "--delay-ms",
+            str(delay_ms),
+            "--jitter-ms",
+            str(jitter_ms),
+        ]
         p = subprocess.Popen(
             self.cmd("wan", argv), cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True
         )
@@ -134,9 +141,14 @@ class Hosts:
         proxy.expect("ready")
         return proxy
 
-    def endpoint(self, host: str) -> str:
-        """The Zenoh endpoint agents on ``host`` connect to: the router on a, through ``host``'s proxy."""
-        return f"tcp/{self.wan_addr(host)}:{ROUTER_PORT}" if host != "a" else f"tcp/127.0.0.1:{ROUTER_PORT}"
+    @staticmethod
+    def local_endpoint() -> str:
+        """The Zenoh endpoint of a host's own router, where that host's agents connect."""
+        return f"tcp/127.0.0.1:{ROUTER_PORT}"
+
+    def wan_endpoint(self, host: str) -> str:
+        """Where ``host``'s router connects to reach host a's router: ``host``'s proxy in the wan."""
+        return f"tcp/{self.wan_addr(host)}:{ROUTER_PORT}"
 
     def reachable(self, host: str, addr: str, port: int) -> bool:
         """Whether a TCP connection from ``host`` to ``addr:port`` succeeds (a probe in the namespace)."""
@@ -273,3 +285,79 @@ def write_scenario(path: Path, duration: float, delay_s: float = 0.0) -> Path:
     """The multi-host scenario; ``delay_s`` [s] is what `fleet sim` adds to every pose message (``measurement:``)."""
     path.write_text(SCENARIO.format(duration=duration, delay_s=delay_s))
     return path
+
+
+class Fleet:
+    """The multi-host fleet on ``Hosts``: `fleet up` on a (leader, recorder, the Zenoh router of the fleet),
+    and on b and c a recorder that is also the host's own Zenoh router (connected to a's through the
+    host's proxy) and each robot's two agents, connected to their host's router.
+
+    A router per host is how Zenoh spans machines: a peer connected to a router on another host,
+    whose peers it cannot reach, gets none of their samples (Zenoh 1.10; tried here), and a client
+    would send even its own host's traffic (its pose, its commands) across the link and back.  Each
+    host's recorder also records what that host sees while its link is cut (``out(host)``)."""
+
+    def __init__(self, hosts: Hosts, scenario: Path, work: Path, duration: float) -> None:
+        self.h, self.scn, self.work, self.duration = hosts, scenario, work, duration
+        self.logs = work / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.stats = work / "stats"
+        self.up: subprocess.Popen[bytes] | None = None
+        self.agents: dict[str, subprocess.Popen[bytes]] = {}  # "host robot kind" -> process
+
+    def out(self, host: str) -> Path:
+        """Where ``host``'s recorder writes (``run.mcap``)."""
+        return self.work / host
+
+    @property
+    def up_log(self) -> Path:
+        return self.logs / "a.fleet_up.log"
+
+    def start(self, timeout: float = 60.0) -> None:
+        """Start everything: a's `fleet up` first (the routers of b and c connect to it), then b and c."""
+        args = ["up", str(self.scn), "--only", ",".join(r for r, h in PLACES.items() if h == "a")]
+        args += ["--listen", f"tcp/0.0.0.0:{ROUTER_PORT}", "--duration", str(self.duration)]
+        args += ["--out", str(self.out("a")), "--plain", "--stats", str(self.stats)]
+        self.up = self.h.fleet("a", args, self.up_log)
+        t_end = time.time() + timeout
+        while "Zenoh router on" not in self.up_log.read_text(errors="replace"):
+            if self.up.poll() is not None or time.time() > t_end:
+                raise AssertionError(f"fleet up on host a did not open its router: {self.up_log.read_text()}")
+            time.sleep(0.05)
+        for host in sorted({h for h in PLACES.values() if h != "a"}):
+            rec = ["agent", "recorder", "--scenario", str(self.scn), "--out", str(self.out(host)), "--mode", "router"]
+            rec += ["--listen", self.h.local_endpoint(), "--connect", self.h.wan_endpoint(host)]
+            self.agents[f"{host} _run recorder"] = self.h.fleet(host, rec, self.logs / f"{host}.recorder.log")
+        for robot, host in PLACES.items():
+            if host == "a":
+                continue
+            for kind in ("sim_robot", "follower"):
+                # --connect-timeout: the host's router may take a moment to listen on a loaded machine.
+                args = ["agent", kind, "--scenario", str(self.scn), "--name", robot, "--connect"]
+                args += [self.h.local_endpoint(), "--connect-timeout", "30"]
+                args += ["--stats", str(self.stats / f"{robot}.{kind}.json")]
+                self.agents[f"{host} {robot} {kind}"] = self.h.fleet(
+                    host, args, self.logs / f"{host}.{robot}.{kind}.log"
+                )
+
+    def finish(self, timeout: float) -> int:
+        """Wait for `fleet up` to end, then for every agent on b and c to leave by itself; `fleet up`'s status."""
+        assert self.up is not None
+        try:
+            rc = self.up.wait(timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"fleet up did not end by itself within {timeout} s") from None
+        for what, p in self.agents.items():  # hand-started agents leave a second or two after the run's stop
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                raise AssertionError(f"agent {what} did not leave by itself within {timeout} s") from None
+        return rc
+
+    def agent_exits(self) -> dict[str, int | None]:
+        """Each agent of b and c ("host robot kind") -> its exit status."""
+        return {what: p.returncode for what, p in self.agents.items()}
+
+    def robot_stats(self) -> dict[str, dict[str, object]]:
+        """The --stats of every robot agent (``<robot>.<kind>``), of all hosts."""
+        return {f.stem: json.loads(f.read_text()) for f in sorted(self.stats.glob("*.json"))}

@@ -179,7 +179,8 @@ def _abort(w: asyncio.StreamWriter) -> None:
 
 
 def say(event: str, **kw: object) -> None:
-    print(json.dumps({"event": event, "t": time.time(), **kw}), flush=True)
+    with contextlib.suppress(OSError):  # whoever reads us is gone: nothing to tell
+        print(json.dumps({"event": event, "t": time.time(), **kw}), flush=True)
 
 
 async def serve(listen: tuple[str, int], target: tuple[str, int], link: Link) -> None:
