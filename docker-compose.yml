@@ -2,9 +2,25 @@
 # instances (skid-steer), one mavlink_bridge and one controller per rover, and
 # `fleet up` (which runs the clock, records runs/sitl/run.mcap and prints the report).
 #
-#   docker compose up --build --exit-code-from run     # ~45 s of arming, then 120 s of formation
+#   mkdir -p runs && docker compose up --build --exit-code-from run   # ~45 s of arming, then 120 s of formation
 #   fleet report runs/sitl/run.mcap                    # afterwards, on the host (or in the image)
 #
+# The same with mutual TLS and the access policy (docs/zenoh.md, "Security"; the keystore is made on the host,
+# its router certificate naming the service `zenoh`):
+#   fleet keys init configs/sitl_rovers3.yaml --out keys --host zenoh
+#   docker compose -f docker-compose.yml -f docker-compose.secure.yml up --build --exit-code-from run
+#
+# Published ports are bound to 127.0.0.1: the router is reachable from this host only (other hosts: bind
+# another address here, and use the secure variant).  Zenoh's REST API is off; `--profile rest` adds a
+# second zenohd, a client of the router, serving it on 127.0.0.1:8000.
+#
+# Start order by healthchecks (depends_on: service_healthy): the router once it listens on 7447, each SITL
+# once it listens on 5760, then the bridges; the controllers and `fleet up` once the router is up.  The
+# checks read /proc/net/tcp (a socket in LISTEN state, `0A`) rather than connect: SITL serves one TCP client,
+# and a probe connection would take the bridge's place; nor do they need any tool in the image.
+#
+# The fleet image runs as the non-root user `fleet` (uid 1000 by default, FLEET_UID/FLEET_GID to match the
+# owner of ./runs and ./keys on the host: the keys are mode 0600).
 # Services reach each other by name: agents connect to tcp/zenoh:7447, bridges to
 # tcp:sitlN:5760 (each SITL container runs instance 0, so its port is 5760; the
 # scenario's 127.0.0.1:5760/5770/5780 are replaced with `--url`).
@@ -31,6 +47,13 @@ x-sitl: &sitl
   platform: linux/amd64
   tty: true
   init: true
+  healthcheck:
+    # MAVLink TCP 5760 = 0x1680 listening.
+    test: ["CMD-SHELL", "grep -qE '^ *[0-9]+: [0-9A-F]+:1680 [0-9A-F]+:0000 0A' /proc/net/tcp /proc/net/tcp6"]
+    interval: 2s
+    timeout: 2s
+    retries: 60
+    start_period: 120s
 
 x-sitl-env: &sitl-env
   VEHICLE: ${SITL_VEHICLE:-APMrover2}
@@ -44,18 +67,40 @@ x-fleet: &fleet
   build: .
   image: fleet-formation:latest
   init: true
-  depends_on: [zenoh]
+  user: "${FLEET_UID:-1000}:${FLEET_GID:-1000}"
+  depends_on:
+    zenoh: {condition: service_healthy}
   restart: "no"
 
 services:
   zenoh:
-    # The official Zenoh router image: 7447/tcp is the Zenoh protocol, 8000/tcp the REST API.
-    # UDP multicast scouting does not cross Docker networks: every agent connects explicitly.
-    image: eclipse/zenoh:latest
+    # The official Zenoh router image, the version of the eclipse-zenoh Python package (pyproject.toml):
+    # 7447/tcp is the Zenoh protocol.  UDP multicast scouting does not cross Docker networks: every agent
+    # connects explicitly, and the router answers no scouting.
+    image: eclipse/zenoh:1.10.2
     init: true
+    command: ["--no-multicast-scouting"]
     ports:
-      - "7447:7447/tcp"
-      - "8000:8000/tcp"
+      - "127.0.0.1:7447:7447/tcp"
+    healthcheck:
+      # Zenoh TCP 7447 = 0x1D17 listening.
+      test: ["CMD-SHELL", "grep -qE '^ *[0-9]+: [0-9A-F]+:1D17 [0-9A-F]+:0000 0A' /proc/net/tcp /proc/net/tcp6"]
+      interval: 1s
+      timeout: 2s
+      retries: 30
+      start_period: 10s
+
+  zenoh-rest:
+    # Only with `docker compose --profile rest up`: Zenoh's REST API (read and write the fleet's keys over
+    # HTTP, no authentication) on 127.0.0.1:8000, from a zenohd that is a client of the router.
+    image: eclipse/zenoh:1.10.2
+    init: true
+    profiles: [rest]
+    command: ["--cfg", "mode:\"client\"", "-e", "tcp/zenoh:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
+    ports:
+      - "127.0.0.1:8000:8000/tcp"
+    depends_on:
+      zenoh: {condition: service_healthy}
 
   sitl0:
     <<: *sitl
@@ -69,17 +114,23 @@ services:
 
   bridge-leader:
     <<: *fleet
-    depends_on: [zenoh, sitl0]
+    depends_on:
+      zenoh: {condition: service_healthy}
+      sitl0: {condition: service_healthy}
     command: [agent, mavlink_bridge, --scenario, configs/sitl_rovers3.yaml, --name, leader,
               --url, "tcp:sitl0:5760", --connect, tcp/zenoh:7447, --connect-timeout, "30"]
   bridge-f1:
     <<: *fleet
-    depends_on: [zenoh, sitl1]
+    depends_on:
+      zenoh: {condition: service_healthy}
+      sitl1: {condition: service_healthy}
     command: [agent, mavlink_bridge, --scenario, configs/sitl_rovers3.yaml, --name, f1,
               --url, "tcp:sitl1:5760", --connect, tcp/zenoh:7447, --connect-timeout, "30"]
   bridge-f2:
     <<: *fleet
-    depends_on: [zenoh, sitl2]
+    depends_on:
+      zenoh: {condition: service_healthy}
+      sitl2: {condition: service_healthy}
     command: [agent, mavlink_bridge, --scenario, configs/sitl_rovers3.yaml, --name, f2,
               --url, "tcp:sitl2:5760", --connect, tcp/zenoh:7447, --connect-timeout, "30"]
 
@@ -99,7 +150,6 @@ services:
     # record, and send the stop order after --duration.  The other agents leave by themselves
     # a second after it.
     <<: *fleet
-    depends_on: [zenoh]
     command: [up, configs/sitl_rovers3.yaml, --only, "", --duration, "120", --out, /app/runs/sitl,
               --plain, --connect, tcp/zenoh:7447, --connect-timeout, "30"]
     volumes:
