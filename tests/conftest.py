@@ -52,6 +52,7 @@ FILE_TIERS = {
     "test_mavlink_signing.py": "system",
     "test_measure.py": "unit",
     "test_model.py": "unit",
+    "test_multihost.py": "system",  # network namespaces, a proxy, fleets over them
     "test_record_memory.py": "unit",
     "test_report.py": "unit",
     "test_scenario_errors.py": "unit",  # (mixed) the CLI tests take fleet_cmd
