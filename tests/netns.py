@@ -29,6 +29,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -114,7 +115,7 @@ class Hosts:
         with open(log, "wb") as out:
             p = subprocess.Popen(
                 self.cmd(host, argv), cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, **kw
-            )  # type: ignore[call-overload]
+            )
         self.procs.append(p)
         return p
 
@@ -214,10 +215,10 @@ class Proxy:
         return self.expect(answer)
 
     def cut(self) -> float:
-        return float(self.send("cut", "cut")["t"])  # type: ignore[arg-type]
+        return float(self.send("cut", "cut")["t"])
 
     def heal(self) -> float:
-        return float(self.send("heal", "heal")["t"])  # type: ignore[arg-type]
+        return float(self.send("heal", "heal")["t"])
 
     def stats(self) -> dict[str, object]:
         return self.send("stats", "stats")
@@ -233,9 +234,10 @@ class Proxy:
             self.p.wait()
 
 
-@pytest.fixture
-def hosts():
-    """Hosts a, b, c and their wan (``Hosts``), removed after the test whatever happened."""
+@contextlib.contextmanager
+def made_hosts() -> Iterator[Hosts]:
+    """Hosts a, b, c and their wan (``Hosts``), removed on leaving whatever happened; skips the test where
+    namespaces cannot be made."""
     namespaces_or_skip()
     h = Hosts()
     try:
