@@ -300,7 +300,12 @@ def config_from_args(
         base: zenoh.Config | None = sconf
     else:
         base, _ = user_config(flag, scenario_file)
-    return make_config(a.mode, a.connect, a.listen, a.multicast, a.connect_timeout, base, default_mode)
+    conf = make_config(a.mode, a.connect, a.listen, a.multicast, a.connect_timeout, base, default_mode)
+    if secure is not None and _get(conf, "mode") == "client" and not _get(conf, "connect/endpoints"):
+        raise ConfigError(
+            f"--secure {secure}: give --connect tls/HOST:PORT (the router; or `fleet keys init --connect`)"
+        )
+    return conf
 
 
 def _first_line(e: BaseException) -> str:

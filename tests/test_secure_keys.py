@@ -160,7 +160,7 @@ def test_check_names_the_file_that_is_missing_wrong_or_foreign(ks, chain5, tmp_p
     later = datetime.datetime.now(datetime.UTC) + datetime.timedelta(days=keys.DEFAULT_DAYS + 1)
     with pytest.raises(keys.KeysError, match="not valid now"):
         keys.check(ks, "f1.follower", now=later)
-    with pytest.raises(keys.KeysError, match="no Zenoh config for agent f9.follower"):
+    with pytest.raises(keys.KeysError, match=r"no Zenoh config for agent f9\.follower"):
         keys.check(ks, "f9.follower")
     with pytest.raises(keys.KeysError, match="no such keystore"):
         keys.check(tmp_path / "nowhere", "f1.follower")

@@ -77,7 +77,7 @@ def test_flags_given_win_over_the_file(client_file):
             "tcp/127.0.0.1:0",
             "--connect-timeout",
             "1.5",
-        )  # fmt: skip
+        )
     )
     assert _get(conf, "mode") == "peer"
     assert _get(conf, "connect/endpoints") == ["tcp/127.0.0.1:9"]  # replaced, not appended
