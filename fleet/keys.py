@@ -100,6 +100,10 @@ def grants(sc: Any) -> list[Grant]:
             Grant(cn_of(RUN, kind), subscribe=(f"{ns}/**",), token=(f"{ns}/{RUN}/alive/{kind}",), watch=(f"{ns}/**",))
         )
     out.append(Grant(SUPERVISOR, put=(f"{ns}/{RUN}/**",), subscribe=(f"{ns}/**",), watch=(f"{ns}/**",)))
+    # A separate router (zenohd, router.json5) that `fleet up` connects to forwards what its own policy let
+    # through: `fleet up`'s router takes it (it would deny every message of a link whose end it cannot name).
+    every = (f"{ns}/**",)
+    out.append(Grant(ROUTER, put=every, subscribe=every, token=every, watch=every))
     return out
 
 
@@ -294,7 +298,7 @@ def init(
         _write(out / f"{cn}.key", _pem_key(key), private=True)
         _write(out / f"{cn}.pem", cert.public_bytes(serialization.Encoding.PEM), private=False)
 
-    names = [g.cn for g in grants(sc)]
+    names = [g.cn for g in grants(sc) if g.cn != ROUTER]
     server = [*ROUTER_HOSTS, *hosts]
     for cn in names:
         # The supervisor's embedded router serves TLS too: its certificate carries the router's names.

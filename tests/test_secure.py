@@ -319,3 +319,54 @@ def test_fleet_up_secure_a_follower_certificate_cannot_drive_the_leader_nor_fake
     assert np.all(np.abs(lead["w"][during]) < 1.0) and np.all(lead["v"][during] < 0.5)
     assert np.all(np.abs(f2["x"]) < 50.0)
     assert up.poses["leader"]["t"][-1] >= DURATION_S
+
+
+@pytest.mark.slow
+def test_agents_by_hand_and_fleet_up_through_a_separate_router_of_the_keystore(tmp_path):
+    """docker-compose.secure.yml's layout on loopback: a router from the keystore's router.json5 (as zenohd run in
+    the keystore folder), every agent started by hand with `fleet agent --secure` as on another machine, and
+    `fleet up --only ""` connected to the router, recording and running the clock."""
+    scn, ks = _keystore(tmp_path)
+    port = transport.free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    conf = transport.load_file(ks / "router.json5", check_files=False)
+    keys.resolve_tls_paths(conf, ks)
+    conf.insert_json5("listen/endpoints", json.dumps([ep]))
+    out = tmp_path / "up"
+    procs: list[subprocess.Popen] = []
+    with transport.open_session(conf, "router"):
+        try:
+            for robot, ctl in (("leader", "leader"), ("f1", "follower"), ("f2", "follower")):
+                for kind in ("sim_robot", ctl):
+                    argv = [
+                        "agent",
+                        kind,
+                        "--scenario",
+                        str(scn),
+                        "--name",
+                        robot,
+                        "--secure",
+                        str(ks),
+                        "--connect",
+                        ep,
+                    ]
+                    procs.append(spawn(argv, log=tmp_path / f"{robot}.{kind}.log"))
+            up = spawn(
+                ["up", str(scn), "--secure", str(ks), "--only", "", "--connect", ep, "--duration", "6",
+                 "--out", str(out), "--plain"],
+                log=tmp_path / "up.log",
+            )  # fmt: skip
+            procs.append(up)
+            rc = up.wait(6 + UP_SLACK_S)
+            log = (tmp_path / "up.log").read_text(errors="replace")
+            assert rc == 0, log
+            for p in procs[:-1]:  # hand-started agents leave by themselves after the run's stop
+                assert p.wait(30) == 0, p.args
+        finally:
+            for p in procs:
+                kill_tree(p)
+    rec = record.read(out / "run.mcap")
+    for name in ("f1", "f2"):  # in control over the run, as under fleet up's own router
+        f = rec.formations[name]
+        states = np.asarray(f["state"])[(f["t"] > 1.0) & (f["t"] < 6.0)]
+        assert states.size > 0 and np.mean(states != "ok") <= NOT_OK_MAX, (name, collections.Counter(states))

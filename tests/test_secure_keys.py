@@ -36,9 +36,9 @@ def test_one_certificate_key_and_config_per_agent_keys_0600_folder_0700(ks, chai
     cns = {g.cn for g in keys.grants(chain5)}
     want = {f"{r}.sim_robot" for r in ("leader", "f1", "f2", "f3", "f4")}
     want |= {"leader.leader", "f1.follower", "f2.follower", "f3.follower", "f4.follower"}
-    want |= {"_run.recorder", "_run.foxglove_live", "_run.supervisor"}
+    want |= {"_run.recorder", "_run.foxglove_live", "_run.supervisor", keys.ROUTER}
     assert cns == want
-    for cn in [*cns, keys.ROUTER]:
+    for cn in cns:
         for ext in ("pem", "key", "json5"):
             assert (ks / f"{cn}.{ext}").is_file(), (cn, ext)
         assert _mode(ks / f"{cn}.key") == 0o600
@@ -52,7 +52,7 @@ def test_one_certificate_key_and_config_per_agent_keys_0600_folder_0700(ks, chai
 def test_every_config_is_a_zenoh_config_of_the_right_mode(ks, chain5):
     for g in keys.grants(chain5):
         conf = zenoh.Config.from_file(str(ks / f"{g.cn}.json5"))
-        assert json.loads(conf.get_json("mode")) == ("router" if g.cn == keys.SUPERVISOR else "client")
+        assert json.loads(conf.get_json("mode")) == ("router" if g.cn in (keys.SUPERVISOR, keys.ROUTER) else "client")
         assert json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
     router = zenoh.Config.from_file(str(ks / "router.json5"))
     assert json.loads(router.get_json("access_control/enabled")) is True
