@@ -305,6 +305,10 @@ def cmd_up(args: argparse.Namespace) -> int:
     scheme = "tls" if keystore is not None else "tcp"
     listen = args.listen or file_listen or [f"{scheme}/127.0.0.1:{transport.free_port()}"]
     endpoint = _agent_endpoint(listen)
+    if keystore is not None and args.connect:
+        # A separate router enforces its policy only on its own links: the agents started here are its clients
+        # too (through fleet up's router, their messages would reach it as fleet up's, which may not put them).
+        endpoint = args.connect[0]
     keys = transport.Keys(sc.fleet.namespace)
     if keystore is not None and args.mode not in (None, "router"):
         raise transport.ConfigError(
