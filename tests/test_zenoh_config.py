@@ -135,8 +135,10 @@ def test_a_bad_file_is_one_error_naming_it(tmp_path, monkeypatch):
 def test_secure_excludes_another_file_and_a_peer_mode(tmp_path, client_file):
     ks = tmp_path / "keys"
     keys.init(scenario.load(CONFIGS / "chain5.yaml"), ks)
-    conf = transport.config_from_args(_args("--secure", str(ks)), "f1.follower")
+    conf = transport.config_from_args(_args("--secure", str(ks), "--connect", "tls/127.0.0.1:7447"), "f1.follower")
     assert _get(conf, "mode") == "client" and _get(conf, "transport/link/tls/enable_mtls") is True
+    with pytest.raises(transport.ConfigError, match="give --connect"):  # a client with no router to go to
+        transport.config_from_args(_args("--secure", str(ks)), "f1.follower")
     with pytest.raises(transport.ConfigError, match="give one"):
         transport.config_from_args(_args("--secure", str(ks), "--zenoh-config", str(client_file)), "f1.follower")
     with pytest.raises(transport.ConfigError, match="--mode peer cannot"):
