@@ -152,6 +152,7 @@ def _run(fleet_cmd, *argv: str, env=None) -> subprocess.CompletedProcess:
     return subprocess.run([*fleet_cmd, *argv], cwd=ROOT, capture_output=True, text=True, timeout=60, env=env)
 
 
+@pytest.mark.slow  # six CLI processes: ~7 s
 def test_cli_bad_certificate_or_config_is_one_line_naming_the_file_exit_2(fleet_cmd, tmp_path):
     chain5 = str(CONFIGS / "chain5.yaml")
     ks = tmp_path / "keys"
