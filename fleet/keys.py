@@ -355,9 +355,11 @@ def check(keystore: Path, cn: str, now: datetime.datetime | None = None) -> None
         key = serialization.load_pem_private_key(read(key_p), password=None)
     except (ValueError, TypeError):
         raise KeysError(f"{key_p}: not an unencrypted PEM private key") from None
+    from cryptography.exceptions import InvalidSignature
+
     try:
         cert.verify_directly_issued_by(ca)
-    except (ValueError, TypeError, Exception) as e:  # InvalidSignature, or another issuer's name
+    except (ValueError, TypeError, InvalidSignature) as e:  # another issuer's name, key type, or signature
         raise KeysError(f"{cert_p}: not issued by this keystore's CA ({ca_p}): {type(e).__name__}") from None
     now = now or datetime.datetime.now(datetime.UTC)
     for p, c in ((ca_p, ca), (cert_p, cert)):
