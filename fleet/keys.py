@@ -26,6 +26,7 @@ import datetime
 import ipaddress
 import json
 import os
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +41,7 @@ CA_CERT, CA_KEY = "ca.pem", "ca.key"
 DEFAULT_DAYS = 365
 # backend -> the agent that moves the robot (as fleet.agents.common.ROBOT_KIND; the library cannot import it)
 ROBOT_KIND = {"sim": "sim_robot", "mavlink": "mavlink_bridge"}
+_HOST = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9.-]{0,251}[A-Za-z0-9])?|[0-9A-Fa-f:.]+")  # a DNS name or an IP address
 ROUTER_HOSTS = ("localhost", "127.0.0.1", "::1")  # the router certificate's names before any --host
 
 # Zenoh's ACL messages (zenoh 1.x DEFAULT_CONFIG.json5, `access_control`).
@@ -396,6 +398,9 @@ def cmd_keys_init(args: Any) -> int:
     out = Path(args.out)
     if not 1 <= args.days <= 36500:
         raise KeysError(f"--days must be 1-36500, got {args.days}")
+    for h in args.host:
+        if not _HOST.fullmatch(h):
+            raise KeysError(f"--host {h!r}: want a host name (letters, digits, '-', '.') or an IP address")
     names = init(sc, out, args.host, args.connect, args.days)
     print(f"wrote keystore {out}: CA {out / CA_CERT}, {len(names)} agents ({', '.join(names)}), router {ROUTER}")
     print(f"keep {out / CA_KEY} off the robots; an agent on another machine needs ca.pem and its own <name>.*")
