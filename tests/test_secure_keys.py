@@ -176,3 +176,26 @@ def test_secure_config_points_at_the_keystore_wherever_it_is(ks, tmp_path):
         moved.resolve() / "f1.follower.pem"
     )
     assert json.loads(conf.get_json("transport/link/tls/root_ca_certificate")) == str(moved.resolve() / "ca.pem")
+
+
+def test_keys_init_command_refuses_a_bad_host_and_days(tmp_path):
+    import argparse
+
+    def args(**kw):
+        d = {
+            "scenario": str(CONFIGS / "chain5.yaml"),
+            "out": str(tmp_path / "k"),
+            "host": [],
+            "connect": [],
+            "days": 365,
+        }
+        return argparse.Namespace(**{**d, **kw})
+
+    with pytest.raises(keys.KeysError, match="--host 'bad host'"):
+        keys.cmd_keys_init(args(host=["bad host"]))
+    with pytest.raises(keys.KeysError, match="--days"):
+        keys.cmd_keys_init(args(days=0))
+    assert not (tmp_path / "k").exists()  # nothing written for a refused command
+    assert keys.cmd_keys_init(args(host=["10.0.0.5", "rover-base.local"], connect=["tls/10.0.0.5:7447"])) == 0
+    conf = zenoh.Config.from_file(str(tmp_path / "k" / "f1.follower.json5"))
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tls/10.0.0.5:7447"]
