@@ -133,13 +133,17 @@ def test_a_cut_link_stops_the_cut_off_follower_and_it_resumes_when_the_link_heal
     # Cut once both followers are in formation, as b and c record it.
     wait_recorded(b_mcap, lambda rec: _ok_after(rec, "f1", 2.0), SLACK_S, fl.up)
     wait_recorded(c_mcap, lambda rec: _ok_after(rec, "f2", 2.0), SLACK_S, fl.up)
+    before = proxies["b"].stats()
     t_cut_wall = proxies["b"].cut()
     # Hold the cut until b has recorded f1 stopped, and for a few seconds in all.
     rec_b = wait_recorded(b_mcap, lambda rec: "leader_lost" in _states(rec.formations["f1"], 0, 1e9), SLACK_S)
     start = _start_s(rec_b)
     t_cut = t_cut_wall - start
     time.sleep(max(0.0, t_cut + 3.0 - (time.time() - start)))
+    during_cut = proxies["b"].stats()
     t_heal = proxies["b"].heal() - start
+    # The cut was one: bytes kept coming and were dropped, and b's router tried to reconnect and was reset.
+    assert during_cut["dropped"] > before["dropped"] and during_cut["refused"] > before["refused"], during_cut
     assert t_heal < duration - 3.0, "the run ended before the link could heal: a machine far too busy"
     wait_recorded(b_mcap, lambda rec: _ok_after(rec, "f1", t_heal), SLACK_S, fl.up)
     rc = fl.finish(duration + SLACK_S)
