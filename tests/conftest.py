@@ -53,6 +53,7 @@ FILE_TIERS = {
     "test_measure.py": "unit",
     "test_model.py": "unit",
     "test_multihost.py": "system",  # network namespaces, a proxy, fleets over them
+    "test_multihost_proxy.py": "system",  # the proxy as a process on loopback
     "test_multihost_secure.py": "system",
     "test_record_memory.py": "unit",
     "test_report.py": "unit",
