@@ -321,14 +321,23 @@ class Fleet:
         args += ["--listen", f"tcp/0.0.0.0:{ROUTER_PORT}", "--duration", str(self.duration)]
         args += ["--out", str(self.out("a")), "--plain", "--stats", str(self.stats)]
         self.up = self.h.fleet("a", args, self.up_log)
+        # fleet up prints its endpoint before its router listens: wait until the router accepts, from b's side
+        # of the wan (where the proxies connect from).
         t_end = time.time() + timeout
-        while "Zenoh router on" not in self.up_log.read_text(errors="replace"):
+        while not self.h.reachable("wan", self.h.addr("a"), ROUTER_PORT):
             if self.up.poll() is not None or time.time() > t_end:
                 raise AssertionError(f"fleet up on host a did not open its router: {self.up_log.read_text()}")
-            time.sleep(0.05)
+            time.sleep(0.2)
         for host in sorted({h for h in PLACES.values() if h != "a"}):
             rec = ["agent", "recorder", "--scenario", str(self.scn), "--out", str(self.out(host)), "--mode", "router"]
-            rec += ["--listen", self.h.local_endpoint(), "--connect", self.h.wan_endpoint(host)]
+            rec += [
+                "--listen",
+                self.h.local_endpoint(),
+                "--connect",
+                self.h.wan_endpoint(host),
+                "--connect-timeout",
+                "30",
+            ]
             self.agents[f"{host} _run recorder"] = self.h.fleet(host, rec, self.logs / f"{host}.recorder.log")
         for robot, host in PLACES.items():
             if host == "a":

@@ -113,9 +113,9 @@ def test_an_intruder_on_another_host_cannot_connect_without_a_certificate_nor_dr
         up_log,
     )
     t_end = time.time() + SLACK_S
-    while "Zenoh router on" not in up_log.read_text(errors="replace"):
+    while not h.reachable("wan", h.addr("a"), ROUTER_PORT):  # fleet up's router listens (TLS; a TCP probe)
         assert up.poll() is None and time.time() < t_end, up_log.read_text()
-        time.sleep(0.05)
+        time.sleep(0.2)
     b_ep = f"tls/{h.wan_addr('b')}:{ROUTER_PORT}"
     agents = {
         kind: h.fleet(
