@@ -14,7 +14,9 @@ traffic between hosts bypasses the proxy, by construction (``Hosts.reachable`` s
 
 Names are unique per test run (the pid and a counter: namespaces are global to the machine,
 shared with other runs), and ``close`` kills every process left in each namespace and deletes
-the namespaces (which deletes their veth ends); the fixture calls it even when the test fails.
+the namespaces (which deletes their veth ends); the fixture calls it even when the test fails.  A run
+killed outright (SIGKILL, a CI timeout) cannot; the next ``Hosts`` deletes what such a run left
+(``sweep_stale``: our names, of a pid that is gone, with nothing running in them).
 Needs root (``ip netns add``); ``namespaces_or_skip`` tries, and skips with the reason otherwise.
 """
 
@@ -24,6 +26,7 @@ import contextlib
 import itertools
 import json
 import os
+import re
 import select
 import signal
 import subprocess
@@ -65,10 +68,37 @@ def namespaces_or_skip() -> None:
         _ip("netns", "del", probe, check=False)
 
 
+_OURS = re.compile(r"fl(\d+)x\d+(?:a|b|c|wan)")  # Hosts' names: the pid of the run that made them
+
+
+def sweep_stale() -> list[str]:
+    """Delete the namespaces a killed test run left (``close`` never ran: SIGKILL, a CI timeout): ours by
+    name, made by a process that is gone, with nothing running in them.  Returns the names deleted."""
+    gone = []
+    for name in _ip("netns", "list", check=False).stdout.split():
+        m = _OURS.fullmatch(name)
+        if m is None or _pid_alive(int(m.group(1))) or _ip("netns", "pids", name, check=False).stdout.split():
+            continue
+        if _ip("netns", "del", name, check=False).returncode == 0:
+            gone.append(name)
+    return gone
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 class Hosts:
     """Hosts a, b, c and the wan between them (module docstring); ``close`` removes all of it."""
 
     def __init__(self) -> None:
+        sweep_stale()
         tag = f"{os.getpid()}x{next(_counter)}"
         self.ns = {h: f"fl{tag}{h}" for h in (*HOSTS, "wan")}
         self.procs: list[subprocess.Popen[bytes]] = []
