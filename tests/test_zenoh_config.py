@@ -7,13 +7,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import socket
 import subprocess
 from pathlib import Path
 
 import pytest
+from fleetcheck import kill_tree, spawn, wait_recorded
 
 from conftest import CONFIGS, ROOT
-from fleet import keys, scenario, transport
+from fleet import keys, record, scenario, transport
 
 CLIENT_FILE = """{
   // a user's own file, Zenoh's format
@@ -185,3 +188,63 @@ def test_cli_log_level_turns_zenohs_log_on(fleet_cmd, tmp_path):
     # zenoh writes its log on stdout (an agent's log file under fleet up)
     assert "zenoh::" not in quiet.stdout + quiet.stderr
     assert "DEBUG" in loud.stdout and "zenoh::" in loud.stdout
+
+
+# --------------------------------------------------------------------------- a fleet whose agents read config files
+
+
+@pytest.mark.system
+@pytest.mark.slow
+def test_agents_take_their_zenoh_config_from_the_variable_the_flag_and_the_scenario(tmp_path):
+    """`fleet up --only leader`, and the other robots' agents started by hand with *no* `--connect`: each finds
+    the router through a config file, ZENOH_CONFIG (f1's robot, as a client), --zenoh-config (f1's controller,
+    which also listens where its file says) or the scenario's fleet.zenoh_config (f2's agents).  The run
+    completing with every follower in control shows each file was applied."""
+    router = f"tcp/127.0.0.1:{transport.free_port()}"
+    listen_port = transport.free_port()
+    base = (CONFIGS / "chain5.yaml").read_text()
+    scn = tmp_path / "chain5.yaml"
+    scn.write_text(base)
+    (tmp_path / "b").mkdir()
+    scn_b = tmp_path / "b" / "chain5.yaml"  # the same fleet, naming a Zenoh config next to it
+    scn_b.write_text(base + "\nfleet: {zenoh_config: zenoh.json5}\n")
+    (tmp_path / "b" / "zenoh.json5").write_text(json.dumps({"connect": {"endpoints": [router]}}))
+    env_file, flag_file = tmp_path / "env.json5", tmp_path / "flag.json5"
+    env_file.write_text(json.dumps({"mode": "client", "connect": {"endpoints": [router]}}))
+    flag_file.write_text(
+        json.dumps({"connect": {"endpoints": [router]}, "listen": {"endpoints": [f"tcp/127.0.0.1:{listen_port}"]}})
+    )
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_CONFIG"}
+    out = tmp_path / "up"
+    hand = [
+        (["agent", "sim_robot", "--scenario", str(scn), "--name", "f1"], {**env, "ZENOH_CONFIG": str(env_file)}),
+        (["agent", "follower", "--scenario", str(scn), "--name", "f1", "--zenoh-config", str(flag_file)], env),
+    ]
+    for r in ("f2", "f3", "f4"):
+        for kind in ("sim_robot", "follower"):
+            sc_path = scn_b if r == "f2" else scn
+            argv = ["agent", kind, "--scenario", str(sc_path), "--name", r]
+            if r != "f2":
+                argv += ["--connect", router]
+            hand.append((argv, env))
+    procs = [
+        spawn(["up", str(scn), "--only", "leader", "--listen", router, "--duration", "6", "--out", str(out), "--plain"],
+              log=tmp_path / "up.log", env=env)
+    ]  # fmt: skip
+    try:
+        for i, (argv, e) in enumerate(hand):
+            procs.append(spawn(argv, log=tmp_path / f"agent{i}.log", env=e))
+        wait_recorded(out / "run.mcap", lambda rec: "f1" in rec.formations, 90, procs[0])
+        # f1's controller listens where its file says (the file, not only its connect endpoint, was applied)
+        with socket.create_connection(("127.0.0.1", listen_port), timeout=5):
+            pass
+        rc = procs[0].wait(90)
+        assert rc == 0, (tmp_path / "up.log").read_text(errors="replace")
+        for p in procs[1:]:
+            assert p.wait(30) == 0, p.args
+    finally:
+        for p in procs:
+            kill_tree(p)
+    rec = record.read(out / "run.mcap")
+    for name in ("f1", "f2", "f3", "f4"):
+        assert "ok" in rec.formations[name]["state"], name
