@@ -22,11 +22,13 @@ peer would also talk to other peers directly, past the router's checks).
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import ipaddress
 import json
 import os
 import re
+import stat
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -353,6 +355,11 @@ def check(keystore: Path, cn: str, now: datetime.datetime | None = None) -> None
 
     ca_p, cert_p, key_p = keystore / CA_CERT, keystore / f"{cn}.pem", keystore / f"{cn}.key"
     ca, cert = load_cert(ca_p), load_cert(cert_p)
+    with contextlib.suppress(FileNotFoundError):  # missing: said below, by read()
+        mode = stat.S_IMODE(key_p.stat().st_mode)
+        if mode & 0o077:
+            # As ssh does: a key others can read may have been read; the keystore made it 0600.
+            raise KeysError(f"{key_p}: readable by others (mode {mode:04o}); `chmod 600 {key_p}`")
     try:
         key = serialization.load_pem_private_key(read(key_p), password=None)
     except (ValueError, TypeError):

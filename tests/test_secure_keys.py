@@ -156,6 +156,10 @@ def test_check_names_the_file_that_is_missing_wrong_or_foreign(ks, chain5, tmp_p
     shutil.copy(other / "leader.sim_robot.pem", bad / "leader.sim_robot.pem")
     with pytest.raises(keys.KeysError, match=r"leader\.sim_robot\.pem: not issued by this keystore's CA"):
         keys.check(bad, "leader.sim_robot")
+    # a key others may read
+    (bad / "f2.sim_robot.key").chmod(0o644)
+    with pytest.raises(keys.KeysError, match=r"f2\.sim_robot\.key: readable by others \(mode 0644\)"):
+        keys.check(bad, "f2.sim_robot")
     # out of date
     later = datetime.datetime.now(datetime.UTC) + datetime.timedelta(days=keys.DEFAULT_DAYS + 1)
     with pytest.raises(keys.KeysError, match="not valid now"):
