@@ -276,6 +276,15 @@ def secure_config(keystore: str | Path, cn: str) -> zenoh.Config:
     return conf
 
 
+def check_secure_endpoints(connect: Iterable[str], listen: Iterable[str]) -> None:
+    """Under ``--secure`` every link is TLS: a plain endpoint would carry no certificate (the router's policy
+    denies everything of such a link) and no encryption."""
+    for flag, eps in (("--connect", connect), ("--listen", listen)):
+        for ep in eps:
+            if not ep.startswith("tls/"):
+                raise ConfigError(f"{flag} {ep}: --secure links are TLS only; give tls/HOST:PORT")
+
+
 def scenario_file(sc: Any, scenario_path: str | Path) -> Path | None:
     """The scenario's ``fleet.zenoh_config``, resolved against the scenario file's folder (None when unset)."""
     f = sc.fleet.zenoh_config
@@ -300,6 +309,8 @@ def config_from_args(
         base: zenoh.Config | None = sconf
     else:
         base, _ = user_config(flag, scenario_file)
+    if secure is not None:
+        check_secure_endpoints(a.connect, a.listen)
     conf = make_config(a.mode, a.connect, a.listen, a.multicast, a.connect_timeout, base, default_mode)
     if secure is not None and _get(conf, "mode") == "client" and not _get(conf, "connect/endpoints"):
         raise ConfigError(

@@ -310,6 +310,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         # too (through fleet up's router, their messages would reach it as fleet up's, which may not put them).
         endpoint = args.connect[0]
     keys = transport.Keys(sc.fleet.namespace)
+    if keystore is not None:
+        transport.check_secure_endpoints(args.connect, listen)
     if keystore is not None and args.mode not in (None, "router"):
         raise transport.ConfigError(
             f"--secure runs fleet up as the router that enforces the policy; --mode {args.mode} cannot"

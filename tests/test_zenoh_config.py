@@ -140,6 +140,12 @@ def test_secure_excludes_another_file_and_a_peer_mode(tmp_path, client_file):
     keys.init(scenario.load(CONFIGS / "chain5.yaml"), ks)
     conf = transport.config_from_args(_args("--secure", str(ks), "--connect", "tls/127.0.0.1:7447"), "f1.follower")
     assert _get(conf, "mode") == "client" and _get(conf, "transport/link/tls/enable_mtls") is True
+    for flags in (
+        ["--connect", "tcp/127.0.0.1:7447"],
+        ["--connect", "tls/127.0.0.1:7447", "--listen", "tcp/0.0.0.0:0"],
+    ):
+        with pytest.raises(transport.ConfigError, match="TLS only"):  # no certificate, no encryption on that link
+            transport.config_from_args(_args("--secure", str(ks), *flags), "f1.follower")
     with pytest.raises(transport.ConfigError, match="give --connect"):  # a client with no router to go to
         transport.config_from_args(_args("--secure", str(ks)), "f1.follower")
     with pytest.raises(transport.ConfigError, match="give one"):
