@@ -4,11 +4,15 @@ Keys: ``Keys`` builds every key expression (``ns`` = the scenario's ``fleet.name
 ``fleet`` by default); the key table in docs/zenoh.md says which payload each carries
 (``fleet.messages``), who publishes it and who listens.
 
-Every process defines its transport the same way (``add_args``: ``--mode``,
-``--connect``, ``--listen``, ``--multicast``) and opens one session with
-``open_session``, used as ``with open_session(...) as s:``.  Multicast scouting is
-off unless asked for (it fails on loopback-only hosts); endpoints are explicit.
-A ``--connect`` endpoint that cannot be reached is an error after
+Every process defines its transport the same way (``add_args``: ``--zenoh-config``,
+``--secure``, ``--mode``, ``--connect``, ``--listen``, ``--multicast``, ``--log-level``) and
+opens one session with ``open_session``, used as ``with open_session(...) as s:``.  Its config
+(``config_from_args``) starts from a Zenoh config file (``--zenoh-config``, else
+``$ZENOH_CONFIG``, else the scenario's ``fleet.zenoh_config``; with ``--secure``, the agent's
+own from the keystore, ``fleet.keys``) and ``make_config`` applies the flags on top: a flag
+given wins, a project default only fills what the file leaves to Zenoh (docs/zenoh.md has
+the table).  Multicast scouting is off unless asked for (it fails on loopback-only hosts);
+endpoints are explicit.  A ``--connect`` endpoint that cannot be reached is an error after
 ``connect_timeout`` seconds, in every mode, rather than a silent retry loop.
 """
 
