@@ -38,6 +38,7 @@ from fleet.cliutil import CliError
 
 RUN = "_run"  # transport.RUN: the run-level agents' first chunk
 SUPERVISOR = f"{RUN}.supervisor"
+OPERATOR = f"{RUN}.operator"  # `fleet set --secure`: asks the supervisor to change the formation, nothing else
 ROUTER = "router"
 CA_CERT, CA_KEY = "ca.pem", "ca.key"
 DEFAULT_DAYS = 365
@@ -63,6 +64,7 @@ class Grant:
     subscribe: tuple[str, ...] = ()
     token: tuple[str, ...] = ()
     watch: tuple[str, ...] = ()  # liveliness subscribers and queries
+    query: tuple[str, ...] = ()  # queries (gets) it may send
 
 
 def cn_of(robot: str, kind: str) -> str:
@@ -104,6 +106,8 @@ def grants(sc: Any) -> list[Grant]:
             Grant(cn_of(RUN, kind), subscribe=(f"{ns}/**",), token=(f"{ns}/{RUN}/alive/{kind}",), watch=(f"{ns}/**",))
         )
     out.append(Grant(SUPERVISOR, put=(f"{ns}/{RUN}/**",), subscribe=(f"{ns}/**",), watch=(f"{ns}/**",)))
+    # fleet set: one query, on the supervisor's formation-change key (its answer comes back as a reply)
+    out.append(Grant(OPERATOR, query=(f"{ns}/{RUN}/set",)))
     # A separate router (zenohd, router.json5) that `fleet up` connects to forwards what its own policy let
     # through: `fleet up`'s router takes it (it would deny every message of a link whose end it cannot name).
     every = (f"{ns}/**",)
@@ -128,6 +132,7 @@ def acl(sc: Any) -> dict[str, Any]:
             ("subscribe", ["declare_subscriber"], g.subscribe),
             ("token", ["liveliness_token"], g.token),
             ("watch", ["declare_liveliness_subscriber", "liveliness_query"], g.watch),
+            ("query", ["query"], g.query),
         ):
             if kes:
                 rid = f"{g.cn}/{what}"

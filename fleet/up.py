@@ -781,7 +781,14 @@ def cmd_set(args: argparse.Namespace) -> int:
     req = set_request(args)
     connect, namespace, run_id = set_target(args.target, args.connect)
     req = req._replace(run_id=run_id)
-    conf = transport.make_config("client", connect, [], args.multicast, args.connect_timeout)
+    if args.secure is not None or args.zenoh_config is not None:
+        from fleet import keys
+
+        # the keystore's operator certificate (or the user's config file), as a client of the run's router
+        args.connect = list(connect)
+        conf = transport.config_from_args(args, keys.OPERATOR, default_mode="client")
+    else:
+        conf = transport.make_config("client", connect, [], args.multicast, args.connect_timeout)
     key = reconfig.set_key(namespace)
     try:
         with transport.open_session(conf, "for fleet set") as s:

@@ -175,6 +175,30 @@ def test_recorder_certificate_only_subscribes_and_tokens_are_its_own(tmp_path):
         good.undeclare()
 
 
+def test_only_the_operator_certificate_may_ask_for_a_formation_change(tmp_path):
+    """`fleet set --secure` asks on <ns>/_run/set with the keystore's operator certificate; a follower's
+    certificate (an agent of the fleet, but not run control) gets no answer: its query is denied."""
+    _, ks = _keystore(tmp_path)
+    ep = f"tls/127.0.0.1:{transport.free_port()}"
+    asked: list[str] = []
+
+    def answer(q) -> None:  # the supervisor's queryable (fleet up declares it on its own session)
+        asked.append(str(q.key_expr))
+        q.reply(q.key_expr, b"{}")
+
+    with (
+        _router(ks, ep) as router,
+        _client(ks, keys.OPERATOR, ep) as op,
+        _client(ks, "f1.follower", ep) as f1,
+    ):
+        qa = router.declare_queryable("fleet/_run/set", answer)
+        time.sleep(0.5)
+        got_f1 = [r for r in f1.get("fleet/_run/set", timeout=2.0) if r.ok is not None]
+        got_op = [r for r in op.get("fleet/_run/set", timeout=5.0) if r.ok is not None]
+        assert len(got_op) == 1 and got_f1 == [] and len(asked) == 1
+        qa.undeclare()
+
+
 def _no_session(conf) -> str:
     """The error opening a session with ``conf`` (fails the test when it opens)."""
     try:

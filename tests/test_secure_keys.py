@@ -36,7 +36,7 @@ def test_one_certificate_key_and_config_per_agent_keys_0600_folder_0700(ks, chai
     cns = {g.cn for g in keys.grants(chain5)}
     want = {f"{r}.sim_robot" for r in ("leader", "f1", "f2", "f3", "f4")}
     want |= {"leader.leader", "f1.follower", "f2.follower", "f3.follower", "f4.follower"}
-    want |= {"_run.recorder", "_run.foxglove_live", "_run.supervisor", keys.ROUTER}
+    want |= {"_run.recorder", "_run.foxglove_live", "_run.supervisor", keys.OPERATOR, keys.ROUTER}
     assert cns == want
     for cn in cns:
         for ext in ("pem", "key", "json5"):
