@@ -365,6 +365,12 @@ def run_sweep(
     except ValueError as e:
         raise ScenarioError(scenario_path, str(e), "--step" if step is not None else "duration") from None
     path_frame = [r.name for r in sc.robots if r.leader is not None and sc.formation_of(r.name).frame == "path"]
+    if sc.changes:
+        raise ScenarioError(
+            scenario_path,
+            "fleet sweep does not run formation changes (its batch engine keeps the first tree): use fleet sim",
+            "changes",
+        )
     if path_frame:
         raise ScenarioError(
             scenario_path,

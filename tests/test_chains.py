@@ -5,6 +5,7 @@ batch engine against `fleet sim` in every mode."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -275,3 +276,11 @@ def test_fleet_sweep_refuses_the_path_frame_in_one_line(tmp_path):
     p.write_text(CHAIN4.replace("MODE", "pose, frame: path"))
     with pytest.raises(scenario.ScenarioError, match=r"formation\.frame"):
         run_sweep(str(p), 2, tmp_path / "out")
+
+
+def test_fleet_sweep_refuses_formation_changes_in_one_line():
+    from fleet.compare import run_sweep
+
+    path = str(Path(__file__).resolve().parent.parent / "configs" / "reconfigure.yaml")
+    with pytest.raises(scenario.ScenarioError, match="changes"):
+        run_sweep(path, 2, Path("/nonexistent-never-written"))
