@@ -173,6 +173,14 @@ def test_recorder_certificate_only_subscribes_and_tokens_are_its_own(tmp_path):
         assert "fleet/leader/alive/leader" not in alive
         bad.undeclare()
         good.undeclare()
+        # no queries: a queryable an agent declares is not reached, nor is the router's admin space
+        q = f1.declare_queryable("fleet/f1/anything", lambda query: query.reply("fleet/f1/anything", b"x"))
+        time.sleep(0.3)
+        assert [r for r in rec.get("fleet/f1/anything", timeout=1.0) if r.ok is not None] == []
+        router_zid = str(router.info.zid())
+        admin = [str(r.ok.key_expr) for r in rec.get("@/**", timeout=1.0) if r.ok is not None]
+        assert not any(k.startswith(f"@/{router_zid}") for k in admin), admin
+        q.undeclare()
 
 
 def _no_session(conf) -> str:
