@@ -11,6 +11,7 @@ with the recording: the robots did not move as the intruder said), next to a mes
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import subprocess
 import threading
@@ -20,9 +21,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from fleetcheck import FLEET, REPO, dist_from_poses, kill_tree, spawn, tail_from_poses, wait_recorded
+from mav_helpers import emulator
 
-from fleet import keys, messages, record, scenario, transport
+from fleet import build, geo, keys, messages, record, scenario, transport
 
 CHAIN3 = """\
 name: chain3
@@ -378,3 +381,39 @@ def test_agents_by_hand_and_fleet_up_through_a_separate_router_of_the_keystore(t
         f = rec.formations[name]
         states = np.asarray(f["state"])[(f["t"] > 1.0) & (f["t"] < 6.0)]
         assert states.size > 0 and np.mean(states != "ok") <= NOT_OK_MAX, (name, collections.Counter(states))
+
+
+@pytest.mark.slow
+def test_fleet_up_secure_drives_emulated_rovers_through_their_bridges_certificates(tmp_path):
+    """configs/sitl_rovers3.yaml on three emulated ArduPilot rovers under `fleet up --secure`: the bridges'
+    certificates (``<robot>.mavlink_bridge``) put the poses and robot status the policy gives them."""
+    sitl3 = REPO / "configs" / "sitl_rovers3.yaml"
+    sc0 = scenario.load(sitl3)
+    o = sc0.mavlink.origin
+    origin = geo.Geodetic(o.lat, o.lon, o.alt)
+    d = yaml.safe_load(sitl3.read_text())
+    d["duration"] = 8.0
+    with contextlib.ExitStack() as stack:
+        for i, (r, (x, y, th)) in enumerate(zip(d["robots"], build.initial_poses(sc0).values(), strict=True)):
+            home = geo.enu_to_geodetic(geo.ENU(x, y, 0.0), origin)
+            srv = stack.enter_context(
+                emulator(home, ekf_delay_s=0.3, yaw_ned_rad=geo.theta_enu_to_yaw_ned(th), sysid=i + 1)
+            )
+            r["mavlink"]["url"] = f"tcp:127.0.0.1:{srv.port}"
+        scn = tmp_path / "sitl3.yaml"
+        scn.write_text(yaml.safe_dump(d, sort_keys=False))
+        ks = tmp_path / "keys"
+        keys.init(scenario.load(scn), ks)
+        out = tmp_path / "up"
+        p = spawn(["up", str(scn), "--secure", str(ks), "--out", str(out), "--plain"], log=tmp_path / "up.log")
+        try:
+            rc = p.wait(8.0 + 2 * UP_SLACK_S)
+        finally:
+            kill_tree(p, out)
+    log = (tmp_path / "up.log").read_text(errors="replace")
+    assert rc == 0, log
+    rec = record.read(out / "run.mcap")
+    for r in sc0.robots:  # every rover's pose, put by its bridge, recorded through the run; followers in control
+        assert rec.poses[r.name]["t"][-1] >= 6.0, r.name
+        if r.leader is not None:
+            assert "ok" in rec.formations[r.name]["state"], r.name
