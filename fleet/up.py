@@ -6,7 +6,12 @@
    session), each in its own session/process group so a terminal's Ctrl-C reaches
    only `fleet up`, which then stops things in order;
 2. opens an embedded Zenoh router listening on ``tcp/127.0.0.1:<free port>``
-   (multicast off); every agent connects there as a peer;
+   (multicast off); every agent connects there as a peer.  With ``--secure KEYSTORE``
+   (``fleet.keys``) the router listens on TLS, takes only certificates of the keystore's
+   CA and enforces its access policy, and every agent is its client with its own
+   certificate.  ``--zenoh-config`` (or ``$ZENOH_CONFIG``, or the scenario's) is this
+   router's config file, ``--agent-zenoh-config`` the agents'; the flags go on top
+   (``transport.make_config``);
 3. waits for every agent's liveliness token, writes ``DIR/agents.json``, then
    publishes the run's start epoch (repeated, so late joiners get it);
 4. shows live status (per follower: error, rate, state; a progress bar) and notes
@@ -295,7 +300,7 @@ def cmd_up(args: argparse.Namespace) -> int:
                 "--secure and --agent-zenoh-config: give one (the keystore holds every agent's)"
             )
         base = transport.secure_config(keystore, SUPERVISOR)
-        _check_keystore_agents(keystore, [agent_cn(k, n) for n, k in _plan(sc, args, names, local)[0]])
+        _check_keystore_agents(keystore, [agent_cn(k, n) for n, k in _plan(sc, args, local)[0]])
     else:
         base, _ = transport.user_config(args.zenoh_config, transport.scenario_file(sc, args.scenario))
     if args.agent_zenoh_config is not None:
@@ -320,7 +325,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         args.mode, args.connect, listen, args.multicast, args.connect_timeout, base, default_mode="router"
     )
 
-    plan, expected = _plan(sc, args, names, local)
+    plan, expected = _plan(sc, args, local)
 
     stop = SignalFlag()  # set by the signal handler: no lock (fleet.clock.interrupt says why)
     why = {"signal": ""}
@@ -373,9 +378,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             signal.signal(s, h)
 
 
-def _plan(
-    sc: Any, args: argparse.Namespace, names: list[str], local: list[str]
-) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
+def _plan(sc: Any, args: argparse.Namespace, local: list[str]) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
     """(the agents to start here, every token to wait for), each as (robot or ``_run``, kind)."""
     from fleet.agents.common import controller_kind, robot_kinds
 
