@@ -250,13 +250,9 @@ def _cert(
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
     )
     if ca:
-        b = b.add_extension(
-            x509.KeyUsage(False, False, False, False, False, True, True, False, False), critical=True
-        )  # keyCertSign, cRLSign
+        b = b.add_extension(_usage(key_cert_sign=True, crl_sign=True), critical=True)
     else:
-        b = b.add_extension(
-            x509.KeyUsage(True, False, False, False, False, False, False, False, False), critical=True
-        )  # digitalSignature
+        b = b.add_extension(_usage(digital_signature=True), critical=True)  # ECDHE-ECDSA: the key signs the handshake
         b = b.add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(issuer_key.public_key()), critical=False)
         names = list(server_names)
         # Only the router's certificate may serve TLS: an agent's stolen key cannot pose as the router.
@@ -270,6 +266,14 @@ def _cert(
             x509.SubjectAlternativeName(_san(names) if names else [x509.DNSName(_dns(cn))]), critical=False
         )
     return b.sign(issuer_key, hashes.SHA256())
+
+
+def _usage(**on: bool) -> Any:
+    from cryptography import x509
+
+    names = ("digital_signature", "content_commitment", "key_encipherment", "data_encipherment", "key_agreement",
+             "key_cert_sign", "crl_sign", "encipher_only", "decipher_only")  # fmt: skip
+    return x509.KeyUsage(**{n: on.get(n, False) for n in names})
 
 
 def _dns(cn: str) -> str:
