@@ -30,17 +30,28 @@ def _with(tmp_path: Path, name: str, section: str, law: str | None = None) -> st
     return str(p)
 
 
-@pytest.mark.parametrize("mode", ["reference", "root", "blend", "reference+path"])
-def test_chain_holds_formation_close_to_fleet_sim_in_each_reference_mode(tmp_path, mode):
-    src, _, frame = mode.partition("+")
-    section = f"formation: {{reference: {src}, frame: {frame or 'body'}}}"
-    scn = _with(tmp_path, src + frame, section, law="virtual_tracking")
-    _holds_formation_close_to_sim(scn, tmp_path, 10.0)
+MODES = {"f2": "reference", "f3": "root", "f4": "reference+path", "f5": "blend"}  # f1 follows the root: pose
+
+
+def test_chain_holds_formation_close_to_fleet_sim_in_each_reference_mode(tmp_path):
+    """One run, a chain of six with a mode per follower (one fleet up for all four modes: the suite's time)."""
+    text = CHAIN5.read_text().replace("  law: li_xiao", "  law: virtual_tracking")
+    text += "  - name: f5\n    leader: f4\n    offset: {l: 1.5, phi: 5*pi/4}\n"
+    text += "    initial_relative: {lx: -1.0, ly: -1.0, e_theta: 0.0}\n"
+    for name, mode in MODES.items():
+        src, _, frame = mode.partition("+")
+        text = text.replace(
+            f"  - name: {name}\n", f"  - name: {name}\n    formation: {{reference: {src}, frame: {frame or 'body'}}}\n"
+        )
+    scn = tmp_path / "modes.yaml"
+    scn.write_text(text)
+    _holds_formation_close_to_sim(str(scn), tmp_path, 10.0)
     rec = record.read(tmp_path / "up" / "run.mcap")
-    f3 = rec.formations["f3"]
-    ok = np.asarray(f3["state"]) == "ok"
-    # the mode was used, not its fallback: f3 (two below the root) reports the source in most ok records
-    assert np.mean(np.asarray(f3["source"])[ok] == mode) > 0.9
+    for name, mode in MODES.items():
+        f = rec.formations[name]
+        ok = np.asarray(f["state"]) == "ok"
+        # the mode was used, not its fallback: the source in most ok records
+        assert np.mean(np.asarray(f["source"])[ok] == mode) > 0.9, (name, set(f["source"]))
 
 
 def test_reattach_after_sigkill_of_a_middle_robot_keeps_the_orphans_moving_on_the_robot_above(tmp_path):
