@@ -51,15 +51,13 @@ __all__ = ["LEADER_LOST", "OK", "STALE_POSE", "STOPPED", "UPSTREAM_LOST", "Follo
 
 
 class Tick(NamedTuple):
-    """One control instant's output: the command [m/s, rad/s], the state, the formation record
-    (None when a pose is missing), and the follower's own reference (``chain.slot_of``: its slot as a
-    unicycle state at ``now``, for its followers; None when it is not ``ok``)."""
+    """One control instant's output: the command [m/s, rad/s], the state, and the formation record
+    (None when a pose is missing).  The follower's own reference is ``FollowerCore.reference()``."""
 
     v: float
     w: float
     state: str
     record: FormationRecord | None
-    ref: PoseMsg | None = None
 
 
 class Step(NamedTuple):
@@ -184,6 +182,7 @@ class FollowerCore:
     # formation.frame = path: the trail its source drove (chain.Trail; None: offsets in the body frame, eq. 3)
     trail: chain.Trail | None = None
     trail_of: tuple[str, str] = ("", "")  # (the robot, the source) the trail is of: a new one starts a new trail
+    ref_of: tuple[Any, ...] | None = None  # the last ok tick's source and offset, for ``reference()``
     v_prev: float = 0.0
     w_prev: float = 0.0
     last_now: float | None = None
@@ -290,6 +289,7 @@ class FollowerCore:
                 src = ref if mode == "reference" else self._blend(now, ref, src)  # type: ignore[arg-type]
         if src is None or own is None:
             self.v_prev = self.w_prev = 0.0
+            self.ref_of = None
             return Tick(0.0, 0.0, state, None)
         leader = src
         if state == OK and self.latency_compensation and (leader.stamp < now or own.stamp < now):
@@ -358,10 +358,20 @@ class FollowerCore:
         rec = formation_record(
             t, lx, ly, off, ex, ey, eth, o, v_safe, w_safe, v, w, d_min, anchor, law.name, state, note, source
         )
-        if state != OK:
-            return _new(Tick, (v, w, state, rec, None))
-        xs, ys, ths, vs, ws = chain.slot_of(ScalarOps, xl, yl, thl, leader.v, leader.w, off)
-        return _new(Tick, (v, w, state, rec, _new(PoseMsg, (t, xs, ys, ths, vs, ws, now))))
+        # what the reference is made of; made only when asked (after the command is out, and only by a robot
+        # some follower places its slot on)
+        self.ref_of = (t, now, xl, yl, thl, leader.v, leader.w, off) if state == OK else None
+        return _new(Tick, (v, w, state, rec))
+
+    def reference(self) -> PoseMsg | None:
+        """The follower's reference after its last tick (``chain.slot_of``: its slot as a unicycle state at that
+        tick's instant, for its followers); None when that tick was not ``ok``."""
+        r = self.ref_of
+        if r is None:
+            return None
+        t, now, xl, yl, thl, v, w, off = r
+        xs, ys, ths, vs, ws = chain.slot_of(ScalarOps, xl, yl, thl, v, w, off)
+        return _new(PoseMsg, (t, xs, ys, ths, vs, ws, now))
 
     def _blend(self, now: float, ref: PoseMsg, pose: PoseMsg) -> PoseMsg:
         """The blend source at ``now``: both moved to ``now`` first (they are stamped apart)."""

@@ -65,7 +65,6 @@ class _Robot:
     lead: _Robot | None = None
     top: _Robot | None = None  # its root (root mode places its slot on the root's pose)
     msg: PoseMsg | None = None  # its pose message at the current instant, with the (v, w) it applies
-    ref: PoseMsg | None = None  # a follower's reference at the current instant (``Tick.ref``), for its followers
 
 
 @dataclass
@@ -210,16 +209,16 @@ class Simulator:
                 nbs = [o.msg for o in robots if o is not r and o.msg is not None] if core.safe else []
                 # A reference arrives as it was computed this instant (leaders first), without measurement effects.
                 top = r.top.msg if core.mode == "root" and r.top is not None else None
+                ref = lead.core.reference() if lead.core is not None and core.mode in ("reference", "blend") else None
                 if meas is None:
-                    tick = core.step(t, lead.msg, own, neighbours=nbs, ref=lead.ref, root=top)
+                    tick = core.step(t, lead.msg, own, neighbours=nbs, ref=ref, root=top)
                 else:
                     # The tick acts on what the follower sees; the record keeps the true errors.
                     seen_l = PoseMsg(*meas.receive(r.name, lead.name))
                     seen_o = PoseMsg(*meas.receive(r.name, r.name))
                     if top is not None and r.top is not None:
                         top = PoseMsg(*meas.receive(r.name, r.top.name))
-                    tick = core.step(t, seen_l, seen_o, truth=(lead.msg, own), neighbours=nbs, ref=lead.ref, root=top)
-                r.ref = tick.ref
+                    tick = core.step(t, seen_l, seen_o, truth=(lead.msg, own), neighbours=nbs, ref=ref, root=top)
                 rec = tick.record
                 assert rec is not None  # the simulator always has both poses
                 v, w = tick.v, tick.w

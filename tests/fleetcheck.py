@@ -8,6 +8,7 @@ the way an outside checker would.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import os
@@ -128,3 +129,28 @@ def tail_from_poses(
 def pose_rate(rec: record.Recording, robot: str) -> float:
     t = rec.poses[robot]["t"]
     return (t.size - 1) / float(t[-1] - t[0])
+
+
+# At most this share of a follower's records after the start-up transient may be a failsafe (a pose late on
+# a busy machine: stale_pose); a fleet out of control fails far above it.
+NOT_OK_MAX = 0.05
+
+
+def assert_holds_like_sim(
+    up: record.Recording, ref: record.Recording, sc: scenario.Scenario, follower: str, duration: float
+) -> None:
+    """``follower`` in the fleet's recording ``up`` holds formation as in `fleet sim`'s ``ref``: after the 1 s
+    start-up transient at most NOT_OK_MAX of its records are a failsafe; its slot error (from the poses) is no
+    more than fleet sim's worst + 0.1 m at the 95th percentile and + 0.3 m at worst (the moments a tolerated
+    failsafe stop lets it fall behind); and the tail errors agree within 0.1 m."""
+    f = up.formations[follower]
+    running = (f["t"] > 1.0) & (f["t"] < duration)  # before the stop order
+    states = np.asarray(f["state"])[running]
+    assert states.size > 0 and np.mean(states != "ok") <= NOT_OK_MAX, (follower, collections.Counter(states))
+    t, d = dist_from_poses(up, sc, follower)
+    _t_ref, d_ref = dist_from_poses(ref, sc, follower)
+    d_run = d[(t > 1.0) & (t <= duration)]
+    assert np.quantile(d_run, 1.0 - NOT_OK_MAX) <= d_ref.max() + 0.1, follower
+    assert d_run.max() <= d_ref.max() + 0.3, follower
+    tail_up, tail_ref = tail_from_poses(up, sc, follower, duration), tail_from_poses(ref, sc, follower, duration)
+    assert abs(tail_up - tail_ref) <= 0.1, (follower, tail_up, tail_ref)

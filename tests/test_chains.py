@@ -101,7 +101,7 @@ def test_reference_mode_tracks_the_leaders_reference_and_falls_back_to_its_pose(
     assert tick.state == OK and tick.record is not None and tick.record.source == "reference"
     # the slot is placed on the reference: eq. (1) from it
     assert (tick.record.lx, tick.record.ly) == pytest.approx((-4.0, -1.5))
-    assert tick.ref is not None  # and its own reference goes out for f3
+    assert core.reference() is not None  # and its own reference goes out for f3
     stale = core.step(1.6, lead._replace(stamp=1.5), own._replace(stamp=1.6), ref=ref)  # ref 0.6 s old
     assert stale.state == OK and stale.record is not None and stale.record.source == "pose"
 

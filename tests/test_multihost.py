@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fleetcheck import FLEET, REPO, dist_from_poses, tail_from_poses, wait_recorded
+from fleetcheck import FLEET, NOT_OK_MAX, REPO, assert_holds_like_sim, wait_recorded
 from netns import PLACES, ROUTER_PORT, Fleet, Hosts, made_hosts, write_scenario
 
 from fleet import record, scenario
@@ -42,7 +42,6 @@ from fleet import record, scenario
 pytestmark = pytest.mark.slow  # each test runs a fleet over three namespaces
 
 SLACK_S = 90.0  # start-up and shutdown of 11 processes on a busy 2-core machine, on top of the run
-NOT_OK_MAX = 0.05  # as test_zenoh_fleet: the share of a follower's records that may be a failsafe (a late pose)
 DELAY_MS, JITTER_MS = 20.0, 2.0
 
 
@@ -104,16 +103,7 @@ def test_formation_holds_across_hosts_with_delay_close_to_fleet_sim(hosts, tmp_p
     for r in sc.robots:
         if r.leader is None:
             continue
-        f = up.formations[r.name]
-        states = _states(f, 1.0, duration)
-        assert states.size > 0 and np.mean(states != "ok") <= NOT_OK_MAX, (r.name, collections.Counter(states))
-        t, d = dist_from_poses(up, sc, r.name)
-        _, d_ref = dist_from_poses(ref, sc, r.name)
-        d_run = d[(t > 1.0) & (t <= duration)]
-        assert np.quantile(d_run, 1.0 - NOT_OK_MAX) <= d_ref.max() + 0.1, r.name
-        assert d_run.max() <= d_ref.max() + 0.3, r.name
-        tail_up, tail_ref = tail_from_poses(up, sc, r.name, duration), tail_from_poses(ref, sc, r.name, duration)
-        assert abs(tail_up - tail_ref) <= 0.1, (r.name, tail_up, tail_ref)
+        assert_holds_like_sim(up, ref, sc, r.name, duration)  # the margins of loopback (test_zenoh_fleet)
         # Every command answers a leader pose from host a: it crossed the proxy, so it is at least that late.
         lat = fl.robot_stats()[f"{r.name}.sim_robot"]["latency_ms"]
         assert len(lat) > 100 and min(lat) >= DELAY_MS - JITTER_MS, (r.name, min(lat))

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from fleetcheck import FLEET, REPO, dist_from_poses, kill_tree, spawn, tail_from_poses, wait_recorded
+from fleetcheck import FLEET, NOT_OK_MAX, REPO, assert_holds_like_sim, kill_tree, spawn, wait_recorded
 from mav_helpers import emulator
 
 from fleet import build, geo, keys, messages, record, scenario, transport
@@ -48,7 +48,6 @@ robots:
 """
 DURATION_S = 12.0
 UP_SLACK_S = 60.0  # startup and shutdown on a busy 2-core machine, on top of the duration
-NOT_OK_MAX = 0.05  # as tests/test_zenoh_fleet.py: the share of records a busy machine may put in failsafe
 # The intruder's messages: a leader command no controller of this scenario sends (the leader drives at 0.2 m/s,
 # turning at most 0.1 rad/s), and a pose of f2 far from anywhere the fleet goes.
 EVIL_V, EVIL_W = 1.0, 4.0
@@ -322,16 +321,7 @@ def test_fleet_up_secure_runs_a_chain_of_three_that_holds_formation(secure_run, 
     assert sim.returncode == 0, sim.stderr
     ref = record.read(tmp_path / "sim" / "run.mcap")
     for name in ("f1", "f2"):
-        f = up.formations[name]
-        running = (f["t"] > 1.0) & (f["t"] < DURATION_S)
-        states = np.asarray(f["state"])[running]
-        assert states.size > 0 and np.mean(states != "ok") <= NOT_OK_MAX, (name, collections.Counter(states))
-        t, d = dist_from_poses(up, r.sc, name)
-        _, d_ref = dist_from_poses(ref, r.sc, name)
-        d_run = d[(t > 1.0) & (t <= DURATION_S)]
-        assert np.quantile(d_run, 1.0 - NOT_OK_MAX) <= d_ref.max() + 0.1, name
-        tail_up, tail_ref = tail_from_poses(up, r.sc, name, DURATION_S), tail_from_poses(ref, r.sc, name, DURATION_S)
-        assert abs(tail_up - tail_ref) <= 0.1, name
+        assert_holds_like_sim(up, ref, r.sc, name, DURATION_S)
 
 
 @pytest.mark.slow

@@ -12,7 +12,6 @@ a window (the share of records in failsafe), not of every single record.
 
 from __future__ import annotations
 
-import collections
 import json
 import os
 import signal
@@ -24,12 +23,11 @@ import numpy as np
 import pytest
 from fleetcheck import (
     REPO,
-    dist_from_poses,
+    assert_holds_like_sim,
     kill_tree,
     pid_alive,
     pose_rate,
     spawn,
-    tail_from_poses,
     wait_file,
     wait_recorded,
 )
@@ -39,9 +37,6 @@ from fleet import record, scenario, transport
 CHAIN5 = str(REPO / "configs" / "chain5.yaml")
 TREE7 = str(REPO / "configs" / "tree7.yaml")
 UP_SLACK_S = 60.0  # startup and shutdown on a busy 2-core machine, on top of the duration
-# At most this share of a follower's records after the start-up transient may be a failsafe (a pose
-# late on a busy machine: stale_pose); a fleet out of control fails far above it.
-NOT_OK_MAX = 0.05
 
 
 def _up(scn: str, out: Path, duration: float, *extra: str) -> subprocess.Popen:
@@ -105,21 +100,8 @@ def _holds_formation_close_to_sim(scn: str, tmp_path: Path, duration: float) -> 
         assert pose_rate(up, r.name) >= 20.0, r.name
         if r.leader is None:
             continue
-        f = up.formations[r.name]
-        running = (f["t"] > 1.0) & (f["t"] < duration)  # after the start-up transient, before the stop order
-        states = np.asarray(f["state"])[running]
-        assert states.size > 0 and np.mean(states != "ok") <= NOT_OK_MAX, (r.name, collections.Counter(states))
-        assert f["state"][-1] == "stopped", r.name
-        t, d = dist_from_poses(up, sc, r.name)
-        _t_ref, d_ref = dist_from_poses(ref, sc, r.name)
-        # holds formation: no blow-up (no farther from its slot than fleet sim's worst + 0.1 m, but for the
-        # moments a tolerated failsafe stop lets it fall behind, and never by more than 0.3 m) ...
-        d_run = d[(t > 1.0) & (t <= duration)]
-        assert np.quantile(d_run, 1.0 - NOT_OK_MAX) <= d_ref.max() + 0.1, r.name
-        assert d_run.max() <= d_ref.max() + 0.3, r.name
-        # ... and stays close to fleet sim: the tail errors agree within 0.1 m
-        tail_up, tail_ref = tail_from_poses(up, sc, r.name, duration), tail_from_poses(ref, sc, r.name, duration)
-        assert abs(tail_up - tail_ref) <= 0.1, r.name
+        assert_holds_like_sim(up, ref, sc, r.name, duration)
+        assert up.formations[r.name]["state"][-1] == "stopped", r.name
 
 
 @pytest.mark.slow

@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import math
 import sys
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -65,6 +66,9 @@ def status(
     )  # fmt: skip
 
 
+_IDLE = threading.Event()  # the event of a subscriber that wakes no one (set by its callback, waited on by none)
+
+
 @dataclass
 class Links:
     """What a follower listens to for its place in the tree (``FollowerCore``'s leader, root, ancestors): its
@@ -99,7 +103,8 @@ class Links:
             [
                 (
                     n,
-                    transport.Latest(messages.decode_pose, clock.now, rt.wake, rej, keys.pose(n)),
+                    # wakes the loop only while the follower is reattached to it (``follow``)
+                    transport.Latest(messages.decode_pose, clock.now, _IDLE, rej, keys.pose(n)),
                     transport.Latest(messages.decode_status, clock.now, None, rej, keys.status(n)),
                     robot_kinds(sc, n),
                 )
@@ -131,9 +136,15 @@ class Links:
             with contextlib.suppress(Exception):  # a subscriber of a session already closing
                 x.undeclare()
 
-    def count(self, reattached: bool) -> int:
-        """What a tick answers: a new leader pose, or, while reattached, a new pose of a robot above."""
-        return self.lead.count + sum(a[1].count for a in self.above) if reattached else self.lead.count
+    def follow(self, anchor: str | None, wake: threading.Event) -> None:
+        """Let the poses of ``anchor`` (the robot above that a reattached follower follows; None: its leader)
+        wake the loop, and no other robot's above: they arrive at every robot's rate, for nothing."""
+        for n, apose, _, _ in self.above:
+            apose.event = wake if n == anchor else _IDLE
+
+    def count(self, anchor: str | None) -> int:
+        """What a tick answers: a new leader pose, or, while reattached, a new pose of the robot it follows."""
+        return self.lead.count + sum(a[1].count for a in self.above if a[0] == anchor)
 
 
 @dataclass
@@ -274,10 +285,10 @@ def main(cfg: AgentConfig) -> int:
         sched = FollowerSchedule(start, period)
         every = StatusEvery(1.0 / fc.status_rate_hz)
         clock.sleep_until(start)
-        reattached = False
-        seen = links.count(reattached)
+        anchor: str | None = None  # the robot above that it follows while reattached
+        seen = links.count(anchor)
         while rt.check():
-            deadline = sched.deadline(new_pose=links.count(reattached) != seen)
+            deadline = sched.deadline(new_pose=links.count(anchor) != seen)
             if clock.now() < deadline:
                 clock.sleep_until(deadline, rt.wake)
                 rt.wake.clear()
@@ -290,9 +301,9 @@ def main(cfg: AgentConfig) -> int:
                 old = links
                 links = changes.due(now, core, links)
                 if links is not old:
-                    reattached, seen = False, -1  # the new leader's pose is new to this follower
-            fresh = links.count(reattached) != seen
-            seen = links.count(reattached)
+                    anchor, seen = None, -1  # the new leader's pose is new to this follower
+            count = links.count(anchor)
+            fresh, seen = count != seen, count
             lead, top = links.lead, links.top
             lp = lead.value
             nbs = (
@@ -314,10 +325,14 @@ def main(cfg: AgentConfig) -> int:
                 messages.encode_cmd(tick.v, tick.w, ns(now), ns(lp.stamp) if lp is not None else None, cmd_seq())
             )
             # ---- after the put
-            if tick.ref is not None:
-                r = tick.ref
+            r = core.reference() if tick.state == OK else None
+            if r is not None:
                 ref_pub.put(messages.encode_pose_stamped(r.t, r.x, r.y, r.theta, r.v, r.w, ns(now), ref_seq()))
-            reattached = tick.record is not None and REATTACHED in tick.record.note
+            rec = tick.record
+            now_anchor = rec.leader if rec is not None and REATTACHED in rec.note else None
+            if now_anchor != anchor:
+                anchor = now_anchor
+                links.follow(anchor, rt.wake)
             _after_tick(lead, lp, fresh, clock.now(), hop_in_ms, react_ms)
             if tick.record is not None:
                 form_pub.put(messages.encode_formation(tick.record, form_seq()))
