@@ -97,6 +97,19 @@ def _reset_or_closed(s: socket.socket) -> bool:
         return True
 
 
+def _assert_refused(port: int) -> None:
+    """A new connection through a cut link is reset: the kernel accepts it and the
+    proxy resets it at once, so the reset can reach us before ``connect`` returns
+    (a busy machine) or at the first read after it; both are a refusal."""
+    try:
+        late = _connect(port)
+    except ConnectionResetError:
+        return
+    with late:
+        late.settimeout(10)
+        assert _reset_or_closed(late)
+
+
 @pytest.mark.system
 def test_the_proxy_carries_bytes_in_order_and_late_by_at_least_its_delay():
     with _echo() as echo, _proxy(echo, DELAY_MS) as (proxy, port), _connect(port) as s:
@@ -121,9 +134,7 @@ def test_a_cut_drops_every_byte_and_refuses_new_connections_until_it_heals():
         s.settimeout(1.0)  # a generous wait for bytes that must not come
         with pytest.raises(TimeoutError):
             s.recv(100)
-        late = _connect(port)  # the kernel accepts; the proxy resets it at once
-        late.settimeout(10)
-        assert _reset_or_closed(late)
+        _assert_refused(port)
         n = proxy.stats()
         assert n["dropped"] >= len(b"during the cut") and n["refused"] >= 1
         proxy.heal()
@@ -133,4 +144,3 @@ def test_a_cut_drops_every_byte_and_refuses_new_connections_until_it_heals():
             again.sendall(b"after")
             assert _recv(again, 5) == b"after"
         s.close()
-        late.close()
