@@ -27,18 +27,25 @@ returns.  It reproduces what a bridge relies on, following ArduPilot's source
 - GLOBAL_POSITION_INT, ATTITUDE, LOCAL_POSITION_NED at the requested intervals,
   per channel (ArduPilot keeps stream rates per link).
 
+- Rover's GCS failsafe (``fleet.gcs_failsafe``: FS_GCS_ENABLE, FS_ACTION, FS_TIMEOUT,
+  FS_GCS_TIMEOUT, FS_OPTIONS; "GCS seen" = a HEARTBEAT from SYSID_MYGCS), and the parameter
+  protocol for those and WP_SPEED, ATC_STR_RAT_MAX, TURN_RADIUS: PARAM_REQUEST_READ (by name or
+  index) and PARAM_SET answered with PARAM_VALUE (a set one to every link, as ``AP_Param::notify``).
+  ``gcs_sysid_param`` names the GCS id as newer firmware does (``MAV_GCS_SYSID``) when asked.
+
 Not modelled: acceleration and steering dynamics (commands take effect at once),
-missions, parameters protocol, MAVLink routing between links, failsafes other than
-the GUIDED timeout, wind, sensor noise.
+missions, the rest of the parameters (unknown names get no answer), MAVLink routing
+between links, failsafes other than the GUIDED timeout and the GCS failsafe (RTL and
+SmartRTL actions enter the mode, which the emulator does not drive), wind, sensor noise.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
-from fleet import geo, mavproto
+from fleet import gcs_failsafe, geo, mavproto
 from fleet.mavproto import GUIDED, HOLD, MANUAL, GuidedTarget, Ignored, mavlink
 from fleet.model import unicycle_step
 
@@ -72,6 +79,34 @@ class RoverParams:
 
 
 @dataclass
+class GcsFailsafeParams:
+    """Rover's GCS failsafe parameters, defaults as Rover/Parameters.cpp (names as in ArduPilot)."""
+
+    SYSID_MYGCS: int = 255  # the GCS whose heartbeat counts (MAV_GCS_SYSID in newer firmware)
+    FS_GCS_ENABLE: int = 0  # 0 disabled, 1 enabled, 2 enabled but AUTO continues its mission
+    FS_ACTION: int = gcs_failsafe.FS_ACTION_HOLD  # 2 = Hold
+    FS_TIMEOUT: float = 1.5  # [s] the condition must persist this long before the action
+    FS_GCS_TIMEOUT: float = 5.0  # [s] no GCS heartbeat for this long is the condition
+    FS_OPTIONS: int = 0  # bit 0: failsafe active in HOLD too
+
+
+# MAV_PARAM_TYPE of each parameter the emulator knows (AP_Int8/AP_Int16/AP_Int32/AP_Float in the source).
+PARAM_TYPES: dict[str, int] = {
+    "SYSID_MYGCS": mavlink.MAV_PARAM_TYPE_INT16,
+    "FS_GCS_ENABLE": mavlink.MAV_PARAM_TYPE_INT8,
+    "FS_ACTION": mavlink.MAV_PARAM_TYPE_INT8,
+    "FS_TIMEOUT": mavlink.MAV_PARAM_TYPE_REAL32,
+    "FS_GCS_TIMEOUT": mavlink.MAV_PARAM_TYPE_REAL32,
+    "FS_OPTIONS": mavlink.MAV_PARAM_TYPE_INT32,
+    "WP_SPEED": mavlink.MAV_PARAM_TYPE_REAL32,
+    "ATC_STR_RAT_MAX": mavlink.MAV_PARAM_TYPE_REAL32,
+    "TURN_RADIUS": mavlink.MAV_PARAM_TYPE_REAL32,
+}
+_INT_TYPES = {mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_INT32}
+_ROVER_PARAMS = ("WP_SPEED", "ATC_STR_RAT_MAX", "TURN_RADIUS")
+
+
+@dataclass
 class Outgoing:
     """A message to send: ``channel`` None means every connected link."""
 
@@ -98,7 +133,154 @@ class _Channel:
     next_due: dict[int, float] = field(default_factory=dict)
 
 
-class RoverModel:
+# --------------------------------------------------------------------------- GCS failsafe and parameters
+
+
+class GcsFailsafeMixin:
+    """RoverModel's GCS failsafe and parameter protocol (its own section of the model, beside the rest).
+
+    Uses the model's ``t``, ``mode``, ``armed``, ``target``, ``params``, ``received``, ``set_mode``,
+    ``_text``, ``_record`` and ``_pending_texts``.
+    """
+
+    t: float
+    mode: int
+    armed: bool
+    target: GuidedTarget | None
+    params: RoverParams
+    received: list[ReceivedRecord]
+    _pending_texts: list[Outgoing]
+
+    def set_mode(self, custom_mode: int) -> bool:
+        raise NotImplementedError
+
+    def _text(self, severity: int, text: str) -> Outgoing:
+        raise NotImplementedError
+
+    def _record(self, channel: int, msg: Any, outcome: str) -> None:
+        raise NotImplementedError
+
+    def _init_gcs_failsafe(self) -> None:
+        self.fs_params = GcsFailsafeParams()
+        self.gcs_failsafe = gcs_failsafe.GcsFailsafe()
+        # The GCS id parameter's name as this firmware has it: Rover 4.5/4.6 SYSID_MYGCS; master MAV_GCS_SYSID.
+        self.gcs_sysid_param = "SYSID_MYGCS"
+
+    def _gcs_heartbeat(self, src_system: int) -> None:
+        """``GCS_MAVLINK::handle_heartbeat``: a heartbeat whose system id is SYSID_MYGCS is "GCS seen" (any
+        component, any MAV_TYPE)."""
+        if src_system == self.fs_params.SYSID_MYGCS:
+            self.gcs_failsafe.seen(self.t)
+
+    def _gcs_failsafe_step(self) -> list[Outgoing]:
+        """``Rover::gcs_failsafe_check`` and ``failsafe_trigger`` at the current time; the action as failsafe.cpp."""
+        p = self.fs_params
+        fs = self.gcs_failsafe
+        r = fs.update(
+            self.t,
+            enable=p.FS_GCS_ENABLE,
+            gcs_timeout_s=p.FS_GCS_TIMEOUT,
+            fs_timeout_s=p.FS_TIMEOUT,
+            options=p.FS_OPTIONS,
+            in_hold=self.mode == HOLD,
+            in_rtl=self.mode == mavproto.ROVER_MODES["RTL"],
+        )
+        sev = {"INFO": mavlink.MAV_SEVERITY_INFO, "WARNING": mavlink.MAV_SEVERITY_WARNING}
+        out = [self._text(sev[level], text) for level, text in r.texts]
+        if not r.fire:
+            return out
+        before = self.mode
+        self._pending_texts = []
+        if before == mavproto.ROVER_MODES["AUTO"] and p.FS_GCS_ENABLE == gcs_failsafe.FS_GCS_ENABLED_CONTINUE_MISSION:
+            out.append(self._text(mavlink.MAV_SEVERITY_WARNING, "Failsafe - Continuing Auto Mode"))
+        else:
+            self._failsafe_action(p.FS_ACTION)
+        out += self._pending_texts
+        self._pending_texts = []
+        self.received.append(
+            ReceivedRecord(
+                self.t,
+                -1,
+                p.SYSID_MYGCS,
+                0,
+                "GCS_FAILSAFE",
+                {"last_seen_t": fs.last_seen, "mode_before": mavproto.mode_name(before), "armed": self.armed},
+                f"GCS Failsafe: {mavproto.mode_name(before)} -> {mavproto.mode_name(self.mode)}",
+            )
+        )
+        return out
+
+    def _failsafe_action(self, action: int) -> None:
+        """``failsafe_trigger``'s switch on FS_ACTION, with its fall-throughs (SmartRTL -> RTL -> Hold)."""
+        rtl, smart = mavproto.ROVER_MODES["RTL"], mavproto.ROVER_MODES["SMART_RTL"]
+        if action == gcs_failsafe.FS_ACTION_NOTHING:
+            return
+        if action == gcs_failsafe.FS_ACTION_TERMINATE:
+            if self.armed:
+                self.armed = False
+                self.target = None
+            return
+        if action == gcs_failsafe.FS_ACTION_SMARTRTL_RTL and self.set_mode(smart):
+            return
+        if action in (gcs_failsafe.FS_ACTION_RTL, gcs_failsafe.FS_ACTION_SMARTRTL_RTL) and self.set_mode(rtl):
+            return
+        if action == gcs_failsafe.FS_ACTION_SMARTRTL_HOLD and self.set_mode(smart):
+            return
+        self.set_mode(HOLD)
+
+    def _param_names(self) -> list[str]:
+        return [self.gcs_sysid_param if n == "SYSID_MYGCS" else n for n in PARAM_TYPES]
+
+    def param_get(self, name: str) -> float | None:
+        """A parameter's value by its ArduPilot name, None if the emulator does not have it."""
+        if name == self.gcs_sysid_param:
+            return float(self.fs_params.SYSID_MYGCS)
+        if name in _ROVER_PARAMS:
+            return float(getattr(self.params, name))
+        if name in PARAM_TYPES and name != "SYSID_MYGCS":
+            return float(getattr(self.fs_params, name))
+        return None
+
+    def param_set(self, name: str, value: float) -> bool:
+        """Set a parameter (integers rounded, as the source's AP_Int set_float); False for an unknown name."""
+        if self.param_get(name) is None or not math.isfinite(value):
+            return False
+        key = "SYSID_MYGCS" if name == self.gcs_sysid_param else name
+        v: float = round(value) if PARAM_TYPES[key] in _INT_TYPES else float(value)
+        if key in _ROVER_PARAMS:
+            self.params = replace(self.params, **{key: float(v)})
+        else:
+            setattr(self.fs_params, key, v)
+        return True
+
+    def _param_value(self, name: str, index: int) -> Any:
+        key = "SYSID_MYGCS" if name == self.gcs_sysid_param else name
+        value = self.param_get(name)
+        assert value is not None
+        return mavlink.MAVLink_param_value_message(name.encode(), value, PARAM_TYPES[key], len(PARAM_TYPES), index)
+
+    def _param_message(self, msg: Any, channel: int) -> list[Outgoing]:
+        """PARAM_REQUEST_READ -> PARAM_VALUE on that link; PARAM_SET -> PARAM_VALUE to every link (ArduPilot's
+        ``AP_Param::notify``: every GCS sees the change).  Unknown names: no answer."""
+        names = self._param_names()
+        pid = msg.param_id
+        name = (pid.decode("ascii", "replace") if isinstance(pid, bytes | bytearray) else str(pid)).rstrip("\x00")
+        if msg.get_type() == "PARAM_REQUEST_READ":
+            if msg.param_index >= 0:
+                name = names[msg.param_index] if msg.param_index < len(names) else ""
+            if name not in names:
+                self._record(channel, msg, "ignored: unknown parameter")
+                return []
+            self._record(channel, msg, f"PARAM_VALUE {name}")
+            return [Outgoing(self._param_value(name, names.index(name)), channel)]
+        if not self.param_set(name, float(msg.param_value)):
+            self._record(channel, msg, "ignored: unknown parameter")
+            return []
+        self._record(channel, msg, f"set {name} = {self.param_get(name):g}")
+        return [Outgoing(self._param_value(name, 65535), None)]
+
+
+class RoverModel(GcsFailsafeMixin):
     """One emulated ArduPilot Rover.  Time [s] is the model's own boot time, advanced only by ``step``.
 
     State frames: ``north_m``, ``east_m`` [m; NED relative to home], ``yaw_ned`` [rad; clockwise from
@@ -141,6 +323,7 @@ class RoverModel:
         self._ekf_announced = False
         # STATUSTEXTs produced while handling one message; ArduPilot sends them before the COMMAND_ACK.
         self._pending_texts: list[Outgoing] = []
+        self._init_gcs_failsafe()
 
     # ------------------------------------------------------------------ state
 
@@ -162,6 +345,7 @@ class RoverModel:
         if self.ekf_ready and not self._ekf_announced:
             self._ekf_announced = True
             out.append(self._text(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS"))
+        out += self._gcs_failsafe_step()
         speed, rate = 0.0, 0.0
         if self.armed and self.mode == GUIDED and self.guided_submode == "turn_rate_and_speed":
             if self.target is not None and self.t - self.target_time > self.params.guided_timeout_s:
@@ -296,7 +480,12 @@ class RoverModel:
             self._request_data_stream(msg.req_stream_id, msg.req_message_rate, msg.start_stop, channel)
             self._record(channel, msg, "stream rate set")
             return []
-        if mtype in ("HEARTBEAT", "STATUSTEXT"):
+        if mtype in ("PARAM_SET", "PARAM_REQUEST_READ"):
+            return self._param_message(msg, channel)
+        if mtype == "HEARTBEAT":
+            self._gcs_heartbeat(src_sys)
+            return []
+        if mtype == "STATUSTEXT":
             return []
         self._record(channel, msg, "ignored: not handled by the emulator")
         return []

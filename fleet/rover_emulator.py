@@ -240,6 +240,15 @@ class EmulatorCfg(BaseModel):
     signing_key_file: str | None = Field(None, description="MAVLink 2 signing key file (64 hex digits or a passphrase)")
     signing_key_env: str | None = Field(None, description="environment variable holding the signing key")
     record: str | None = Field(None, description="JSON-lines file of received messages")
+    # Rover's GCS failsafe (fleet.gcs_failsafe), defaults as Rover/Parameters.cpp.
+    sysid_mygcs: int = Field(255, ge=1, le=255, description="SYSID_MYGCS: the GCS whose heartbeat counts")
+    fs_gcs_enable: int = Field(0, ge=0, le=2, description="FS_GCS_ENABLE: 0 off, 1 on, 2 on but AUTO continues")
+    fs_action: int = Field(2, ge=0, le=5, description="FS_ACTION: 0 Nothing, 1 RTL, 2 Hold, ... 5 Terminate")
+    fs_timeout_s: float = Field(1.5, ge=0, description="FS_TIMEOUT [s]: persistence before the action")
+    fs_gcs_timeout_s: float = Field(5.0, ge=0, description="FS_GCS_TIMEOUT [s]: no GCS heartbeat for this long")
+    gcs_sysid_param: Literal["SYSID_MYGCS", "MAV_GCS_SYSID"] = Field(
+        "SYSID_MYGCS", description="the GCS id parameter's name (Rover 4.5/4.6; master: MAV_GCS_SYSID)"
+    )
 
 
 def main(cfg: EmulatorCfg) -> int:
@@ -254,6 +263,7 @@ def main(cfg: EmulatorCfg) -> int:
         initial_yaw_ned_rad=math.radians(cfg.heading_deg),
         ackermann=cfg.frame == "ackermann",
     )
+    _set_failsafe_params(model, cfg)
     key = mavproto.load_signing_key(cfg.signing_key_file, cfg.signing_key_env)
     with contextlib.ExitStack() as stack:
         record = stack.enter_context(open(cfg.record, "a", encoding="utf-8")) if cfg.record else None
@@ -268,6 +278,34 @@ def main(cfg: EmulatorCfg) -> int:
         print(f"listening tcp:{cfg.host}:{server.port} sysid={cfg.sysid} signing={'on' if key else 'off'}", flush=True)
         server.run()
     return 0
+
+
+def _set_failsafe_params(model: RoverModel, cfg: EmulatorCfg) -> None:
+    """The GCS failsafe parameters the rover boots with (as if stored in its eeprom)."""
+    model.gcs_sysid_param = cfg.gcs_sysid_param
+    for name, value in (
+        (cfg.gcs_sysid_param, cfg.sysid_mygcs),
+        ("FS_GCS_ENABLE", cfg.fs_gcs_enable),
+        ("FS_ACTION", cfg.fs_action),
+        ("FS_TIMEOUT", cfg.fs_timeout_s),
+        ("FS_GCS_TIMEOUT", cfg.fs_gcs_timeout_s),
+    ):
+        model.param_set(name, float(value))
+
+
+def _add_failsafe_args(ap: argparse.ArgumentParser) -> None:
+    g = ap.add_argument_group("GCS failsafe (ArduPilot Rover's parameters; defaults as Rover's)")
+    g.add_argument("--sysid-mygcs", type=int, default=255, help="SYSID_MYGCS: the GCS whose heartbeat counts")
+    g.add_argument("--fs-gcs-enable", type=int, default=0, help="FS_GCS_ENABLE: 0 off, 1 on, 2 on (AUTO continues)")
+    g.add_argument("--fs-action", type=int, default=2, help="FS_ACTION: 0 Nothing, 1 RTL, 2 Hold, ..., 5 Terminate")
+    g.add_argument("--fs-timeout", type=float, default=1.5, help="FS_TIMEOUT [s]: persistence before the action")
+    g.add_argument("--fs-gcs-timeout", type=float, default=5.0, help="FS_GCS_TIMEOUT [s]: no GCS heartbeat this long")
+    g.add_argument(
+        "--gcs-sysid-param",
+        choices=["SYSID_MYGCS", "MAV_GCS_SYSID"],
+        default="SYSID_MYGCS",
+        help="the GCS id parameter's name: SYSID_MYGCS (Rover 4.5/4.6) or MAV_GCS_SYSID (newer firmware)",
+    )
 
 
 def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") -> EmulatorCfg:
@@ -291,6 +329,7 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
     ap.add_argument("--signing-key-file", help="MAVLink 2 signing key (64 hex digits or a passphrase)")
     ap.add_argument("--signing-key-env", default=None, help="environment variable holding the signing key")
     ap.add_argument("--record", help="write received messages as JSON lines to this file")
+    _add_failsafe_args(ap)
     # "--home -35.36,149.16" would read as an option (argparse takes only plain negative numbers as values).
     args = list(sys.argv[1:] if argv is None else argv)
     for i in range(len(args) - 1):
@@ -316,6 +355,12 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
             signing_key_file=a.signing_key_file,
             signing_key_env=a.signing_key_env,
             record=a.record,
+            sysid_mygcs=a.sysid_mygcs,
+            fs_gcs_enable=a.fs_gcs_enable,
+            fs_action=a.fs_action,
+            fs_timeout_s=a.fs_timeout,
+            fs_gcs_timeout_s=a.fs_gcs_timeout,
+            gcs_sysid_param=a.gcs_sysid_param,
         )
     except ValidationError as e:
         err = e.errors()[0]
