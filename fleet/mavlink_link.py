@@ -416,6 +416,15 @@ class RoverLink:
         """
         return self._cmd.request_streams(rate_hz)
 
+    def read_param(self, name: str) -> tuple[float, int] | None:
+        """PARAM_REQUEST_READ by name: (value, MAV_PARAM_TYPE), or None when no PARAM_VALUE answers."""
+        return self._cmd.param(name)
+
+    def set_param(self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32) -> float | None:
+        """PARAM_SET, and the value the rover answers with (PARAM_VALUE), None when none comes."""
+        r = self._cmd.param(name, value, param_type)
+        return None if r is None else r[0]
+
     def set_mode(self, custom_mode: int) -> None:
         """MAV_CMD_DO_SET_MODE with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (``CommandRefused`` unless ACCEPTED)."""
         self._cmd.set_mode(custom_mode)

@@ -42,6 +42,10 @@ COMMAND_RETRIES = 3
 # ArduPilot sends a refusal's reason (e.g. "PreArm: Need Position Estimate") as STATUSTEXT before the ACK;
 # over a lossy link it may trail a little, so wait this long [s] before collecting the reasons.
 REASON_TRAIL_S = 0.05
+# A PARAM_VALUE answers a PARAM_REQUEST_READ or PARAM_SET at once; an unknown name is never answered, so
+# keep the wait short (the bridge asks for a few names, some absent in one firmware or another).
+PARAM_TIMEOUT_S = 0.7
+PARAM_RETRIES = 1
 
 
 def result_name(result: int) -> str:
@@ -105,6 +109,16 @@ def velocity_target(target_system: int, target_component: int, boot_ms: int, v_m
         0.0,
         geo.yaw_rate_enu_to_ned(float(w_rad_s)),
     )
+
+
+def param_request_read(target_system: int, target_component: int, name: str) -> Any:
+    """PARAM_REQUEST_READ by name (param_index -1)."""
+    return mavlink.MAVLink_param_request_read_message(target_system, target_component, name.encode(), -1)
+
+
+def param_set(target_system: int, target_component: int, name: str, value: float, param_type: int) -> Any:
+    """PARAM_SET; ArduPilot takes the value as a float (not bytewise) and the type from its own table."""
+    return mavlink.MAVLink_param_set_message(target_system, target_component, name.encode(), float(value), param_type)
 
 
 # --------------------------------------------------------------------------- one command's ACK and re-sends (pure)
@@ -226,6 +240,25 @@ class Commander:
             if isinstance(step, Done):
                 return step.result
             self.send(self._command_long(command, params, step.confirmation))
+
+    def param(
+        self, name: str, value: float | None = None, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32
+    ) -> tuple[float, int] | None:
+        """Read (``value`` None) or set a parameter; the (value, MAV_PARAM_TYPE) of the PARAM_VALUE that
+        answers, None if none comes (an unknown name gets no answer).  Re-sent as a command is."""
+        retry = AckRetry(-1, PARAM_TIMEOUT_S, PARAM_RETRIES)
+        while True:
+            with self.cond:
+                p = self.state.params.get(name)
+                step = retry.step(self.clock(), None if p is None else (0, p[2]))
+                if isinstance(step, Wait):
+                    self.cond.wait(max(0.0, step.until - self.clock()))
+                    continue
+            if isinstance(step, Done):
+                with self.cond:
+                    return None if step.result is None else self.state.param_since(name, retry.sent_at)
+            t, c = self.state.target_system, self.state.target_component
+            self.send(param_request_read(t, c, name) if value is None else param_set(t, c, name, value, param_type))
 
     def statustexts(self, since: float = -math.inf) -> list[str]:
         with self.cond:

@@ -71,6 +71,14 @@ class Reaction(NamedTuple):
 NOTHING = Reaction([])
 
 
+def param_name(m: Any) -> str:
+    """A PARAM_VALUE's (or PARAM_SET's) name: up to 16 characters, NUL-padded; pymavlink gives str or bytes."""
+    pid = m.param_id
+    if isinstance(pid, bytes | bytearray):
+        pid = pid.decode("ascii", "replace")
+    return str(pid).rstrip("\x00")
+
+
 def is_gcs(hb: Any) -> bool:
     """A HEARTBEAT from a GCS or a companion computer (MAV_AUTOPILOT_INVALID), not from a vehicle."""
     return bool(hb.autopilot == mavproto.MAV_AUTOPILOT_INVALID)
@@ -130,6 +138,8 @@ class LinkState:
     hold_on_restore: bool = False
     # When we last changed mode or arming ourselves [s]; a heartbeat already in flight then is stale.
     own_change_at: float = -math.inf
+    # parameter name -> (value, MAV_PARAM_TYPE, arrival time [s]) of its newest PARAM_VALUE
+    params: dict[str, tuple[float, int, float]] = field(default_factory=dict)
 
     # ------------------------------------------------------------------ inputs: messages
 
@@ -159,6 +169,9 @@ class LinkState:
         if mtype == "COMMAND_ACK":
             if m.target_system in (0, self.source_system):  # broadcast, or an answer to us (not to a GCS)
                 self.acks[m.command] = (m.result, now)
+            return NOTHING
+        if mtype == "PARAM_VALUE":
+            self.params[param_name(m)] = (float(m.param_value), int(m.param_type), now)
             return NOTHING
         if mtype == "STATUSTEXT":
             text = mavproto.statustext_str(m)
@@ -262,6 +275,11 @@ class LinkState:
         """The MAV_RESULT of ``command``'s newest COMMAND_ACK if it arrived at or after ``t`` [s], else None."""
         a = self.acks.get(command)
         return a[0] if a is not None and a[1] >= t else None
+
+    def param_since(self, name: str, t: float) -> tuple[float, int] | None:
+        """(value, MAV_PARAM_TYPE) of ``name``'s newest PARAM_VALUE if it arrived at or after ``t`` [s], else None."""
+        p = self.params.get(name)
+        return (p[0], p[1]) if p is not None and p[2] >= t else None
 
     def statustexts(self, since: float = -math.inf) -> list[str]:
         """STATUSTEXTs that arrived at or after ``since`` [s], oldest first (the last ``STATUSTEXT_KEPT``)."""

@@ -398,6 +398,16 @@ class MavlinkLinkCfg(_Strict):
     turn_rate_max: Annotated[float, _N, Field(gt=0, le=36000.0)] = Field(
         120.0, description="the rover's ATC_STR_RAT_MAX [deg/s]: its turn-rate limit (Rover default 120)"
     )
+    configure_failsafe: bool = Field(
+        False,
+        strict=True,
+        description="at start the bridge sets the rover's GCS failsafe (SYSID_MYGCS = source_system, FS_GCS_ENABLE 1, "
+        "FS_ACTION 2 Hold, FS_GCS_TIMEOUT = gcs_failsafe_timeout) and reads each back; it changes the autopilot's "
+        "stored parameters, so only with the user's consent (default off: the bridge only checks and warns)",
+    )
+    gcs_failsafe_timeout: Annotated[float, _N, Field(ge=2.0, le=120.0)] = Field(
+        2.0, description="FS_GCS_TIMEOUT the bridge sets [s] (Rover's range 2-120, default 5)"
+    )
 
 
 class MavlinkCfg(MavlinkLinkCfg):

@@ -75,6 +75,7 @@ class AgentConfig:
     exit_with_parent: bool = False
     out: Path | None = None
     url: str | None = None  # mavlink_bridge: the rover's URL, overriding the scenario's (compose, other hosts)
+    configure_failsafe: bool = False  # mavlink_bridge: --configure-failsafe (or the scenario's field)
     clock: Clock = field(default_factory=WallClock)
     host: str = "127.0.0.1"
     port: int = 8765
@@ -357,6 +358,12 @@ def add_args(p: argparse.ArgumentParser) -> None:
         help="mavlink_bridge: the rover's MAVLink URL (tcp:HOST:PORT, udpin:HOST:PORT, /dev/ttyUSB0), "
         "overriding the scenario's",
     )
+    p.add_argument(
+        "--configure-failsafe",
+        action="store_true",
+        help="mavlink_bridge: set the rover's GCS failsafe (SYSID_MYGCS, FS_GCS_ENABLE, FS_ACTION Hold, "
+        "FS_GCS_TIMEOUT) at start, as mavlink.configure_failsafe: true does; it changes the autopilot's parameters",
+    )
     transport.add_args(p)
 
 
@@ -397,6 +404,9 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
         if kind != "mavlink_bridge":
             raise ValueError("--url applies only to mavlink_bridge")
         url = scenario.check_mavlink_url(url)
+    configure_failsafe = bool(getattr(a, "configure_failsafe", False))
+    if configure_failsafe and kind != "mavlink_bridge":
+        raise ValueError("--configure-failsafe applies only to mavlink_bridge")
     return AgentConfig(
         kind=kind,
         scenario=sc,
@@ -410,6 +420,7 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
         host=a.ws_host,
         port=a.port,
         url=url,
+        configure_failsafe=configure_failsafe,
         run_id=run_id,
     )
 

@@ -33,7 +33,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from fleet import geo, messages
+from fleet import gcs_failsafe, geo, messages
 from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli
 from fleet.build import initial_poses
 from fleet.clock import ns
@@ -47,7 +47,7 @@ from fleet.mavlink_link import (
     RoverPose,
     VelocityStreamer,
 )
-from fleet.mavproto import HOLD, load_signing_key, mode_name
+from fleet.mavproto import GUIDED, HOLD, load_signing_key, mavlink, mode_name
 
 log = logging.getLogger("mavlink_bridge")
 RETRY_CONNECT_S = 1.0
@@ -55,6 +55,10 @@ HEARTBEAT_WAIT_S = 5.0  # per connection attempt; short enough that SIGTERM is n
 REENGAGE_EVERY_S = 2.0
 POSE_WAIT_S = 5.0  # after arming: telemetry asked for at 25 Hz has had seconds to start
 START_POSE_TOLERANCE_M = 1.0  # warn when the rover is this far from the scenario's initial pose
+
+
+class FailsafeRefused(LinkError):
+    """``--configure-failsafe``: the rover did not take one of the GCS failsafe parameters."""
 
 
 class _Leave(Exception):
@@ -91,6 +95,8 @@ class BridgeSettings:
     cmd_timeout_s: float
     robot_rate_hz: float
     status_rate_hz: float
+    configure_failsafe: bool = False
+    gcs_failsafe_timeout_s: float = 2.0
 
     @classmethod
     def from_config(cls, ac: AgentConfig) -> BridgeSettings:
@@ -123,6 +129,8 @@ class BridgeSettings:
             cmd_timeout_s=fc.cmd_timeout,
             robot_rate_hz=fc.robot_rate_hz,
             status_rate_hz=fc.status_rate_hz,
+            configure_failsafe=m.configure_failsafe or ac.configure_failsafe,
+            gcs_failsafe_timeout_s=m.gcs_failsafe_timeout,
         )
 
 
@@ -419,7 +427,9 @@ class _Bridge:
         status.set("connecting", bs.url)
         link = self.link = _connect(self._make_link, bs.connect_timeout_s, self.rt, status)
         status.set("connected", f"sys {link.target_system} on {bs.url}", link)
+        self._hold_first(link)
         link.request_streams(bs.stream_rate_hz)
+        self._gcs_failsafe(link)
         t_arm = time.monotonic()
 
         def progress(text: str) -> None:
@@ -439,6 +449,80 @@ class _Bridge:
         status.set("ready", "GUIDED and armed; waiting for the run's start", link)
         self.rt.declare_token(self.session)
         return link
+
+    def _hold_first(self, link: RoverLink) -> None:
+        """A rover found armed in GUIDED (the bridge before this one died mid-run, say) may still be driving
+        on its last target: HOLD is the first command it gets, before anything else."""
+        s = link.snapshot()
+        if s.armed and s.mode == GUIDED:
+            self.status.set("connected", "found armed in GUIDED (a bridge before this one died?): HOLD first", link)
+            log.warning("%s: the rover was armed in GUIDED at connect: HOLD before the start-up", self.bs.name)
+            link.set_mode(HOLD)
+            self.stats["hold_first"] = True
+
+    def _gcs_failsafe(self, link: RoverLink) -> None:
+        """Read the rover's GCS failsafe parameters; with ``configure_failsafe`` set them (GCS id = our system
+        id, FS_GCS_ENABLE 1, FS_ACTION Hold, FS_GCS_TIMEOUT) and read each back (``FailsafeRefused`` if one is
+        not taken); without it, warn once when a dead bridge would leave the rover unsupervised."""
+        bs = self.bs
+        values: dict[str, float | None] = {}
+        types: dict[str, int] = {}
+        gcs_param = None
+        for name in gcs_failsafe.GCS_SYSID_PARAMS:  # SYSID_MYGCS (Rover 4.5/4.6), else MAV_GCS_SYSID (newer)
+            r = link.read_param(name)
+            if r is not None:
+                gcs_param = name
+                values[name], types[name] = r
+                break
+        for name in ("FS_GCS_ENABLE", "FS_ACTION", "FS_TIMEOUT", "FS_GCS_TIMEOUT"):
+            r = link.read_param(name)
+            values[name] = None if r is None else r[0]
+            if r is not None:
+                types[name] = r[1]
+        if bs.configure_failsafe:
+            if gcs_param is None:
+                raise FailsafeRefused(
+                    f"GCS failsafe: the rover answers neither {' nor '.join(gcs_failsafe.GCS_SYSID_PARAMS)} "
+                    "(PARAM_REQUEST_READ): cannot make this bridge its GCS"
+                )
+            for w in gcs_failsafe.wanted(gcs_param, bs.source_system, bs.gcs_failsafe_timeout_s):
+                if w.optional and values.get(w.name) is None:
+                    log.warning(
+                        "%s: the rover has no %s (firmware before it): its GCS timeout is a fixed %g s",
+                        bs.name,
+                        w.name,
+                        gcs_failsafe.LEGACY_GCS_TIMEOUT_S,
+                    )
+                    continue
+                got = link.set_param(w.name, w.value, types.get(w.name, mavlink.MAV_PARAM_TYPE_REAL32))
+                if got is None or not gcs_failsafe.same_value(got, w.value):
+                    back = "no PARAM_VALUE answered" if got is None else f"it reads back {got:g}"
+                    raise FailsafeRefused(f"GCS failsafe: the rover refused {w.name} = {w.value:g} ({back})")
+                values[w.name] = got
+        probs = gcs_failsafe.problems(values, gcs_param, bs.source_system)
+        after = gcs_failsafe.stop_after_s(values)
+        within = f"HOLD {after:g} s after the bridge's last heartbeat" if after is not None else "HOLD"
+        if not probs:
+            done = "set" if bs.configure_failsafe else "in place"
+            self.stats["gcs_failsafe"] = done
+            log.info(
+                "%s: GCS failsafe %s: %s = %d, FS_GCS_ENABLE %g, FS_ACTION %g: if this bridge dies, the rover goes to %s",
+                bs.name,
+                done,
+                gcs_param,
+                bs.source_system,
+                values["FS_GCS_ENABLE"],
+                values["FS_ACTION"],
+                within,
+            )
+            return
+        self.stats["gcs_failsafe"] = "not set"
+        log.warning(
+            "%s: the rover's GCS failsafe will not stop it if this bridge dies (%s); with the user's consent, "
+            "mavlink.configure_failsafe: true (or --configure-failsafe) lets the bridge set it (docs/sitl.md)",
+            bs.name,
+            "; ".join(probs),
+        )
 
     def drive(self, link: RoverLink, start: float) -> None:
         """From the run's start until told to leave: commands to targets, telemetry to poses."""
