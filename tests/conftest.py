@@ -43,10 +43,12 @@ FILE_TIERS = {
     "test_display.py": "unit",
     "test_follower_logic.py": "unit",  # agents' runtime on a fake Zenoh session
     "test_foxglove.py": "unit",
+    "test_gcs_failsafe.py": "unit",
     "test_geo.py": "unit",
     "test_laws.py": "unit",
     "test_layers.py": "unit",
     "test_live_view.py": "system",
+    "test_mavlink_failsafe.py": "system",
     "test_mavlink_emulator.py": "unit",  # (mixed) the emulator over TCP and as a process: system
     "test_mavlink_fleet.py": "system",
     "test_mavlink_link.py": "system",  # (mixed) LinkState, pose, AckRetry and Commander alone: unit
