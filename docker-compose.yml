@@ -39,7 +39,13 @@
 # The default image is amd64 only.
 #
 # Homes: the scenario's `initial` poses about mavlink.origin (CMAC), heading 90 deg
-# (east, theta 0); see configs/sitl_rovers3.yaml.  All three SITL containers keep
+# (east, theta 0): the followers start on their slots; see configs/sitl_rovers3.yaml.
+#
+# GCS failsafe: each bridge runs with --configure-failsafe (as the scenario's mavlink.configure_failsafe):
+# at start it sets its rover's SYSID_MYGCS to the bridge's system id (245), FS_GCS_ENABLE 1, FS_ACTION 2
+# (Hold) and FS_GCS_TIMEOUT 2 s, so a rover whose bridge container dies goes to HOLD by itself
+# (docs/sitl.md).  The SITL containers run with -w (parameters wiped at each start).  This old image's
+# firmware has no FS_GCS_TIMEOUT (its GCS timeout is a fixed 2 s): the bridge says so and goes on.  All three SITL containers keep
 # SYSID_THISMAV 1: each bridge has its own TCP link, so the ids never meet.
 
 x-sitl: &sitl
@@ -104,13 +110,13 @@ services:
 
   sitl0:
     <<: *sitl
-    environment: {<<: *sitl-env, LAT: "-35.3632620", LON: "149.1652370"}
+    environment: {<<: *sitl-env, LAT: "-35.36326200", LON: "149.16523700"}
   sitl1:
     <<: *sitl
-    environment: {<<: *sitl-env, LAT: "-35.3632710", LON: "149.1652040"}
+    environment: {<<: *sitl-env, LAT: "-35.36328112", LON: "149.16521366"}
   sitl2:
     <<: *sitl
-    environment: {<<: *sitl-env, LAT: "-35.3632935", LON: "149.1651820"}
+    environment: {<<: *sitl-env, LAT: "-35.36330024", LON: "149.16519032"}
 
   bridge-leader:
     <<: *fleet
@@ -118,21 +124,21 @@ services:
       zenoh: {condition: service_healthy}
       sitl0: {condition: service_healthy}
     command: [agent, mavlink_bridge, --scenario, configs/sitl_rovers3.yaml, --name, leader,
-              --url, "tcp:sitl0:5760", --connect, tcp/zenoh:7447, --connect-timeout, "30"]
+              --url, "tcp:sitl0:5760", --configure-failsafe, --connect, tcp/zenoh:7447, --connect-timeout, "30"]
   bridge-f1:
     <<: *fleet
     depends_on:
       zenoh: {condition: service_healthy}
       sitl1: {condition: service_healthy}
     command: [agent, mavlink_bridge, --scenario, configs/sitl_rovers3.yaml, --name, f1,
-              --url, "tcp:sitl1:5760", --connect, tcp/zenoh:7447, --connect-timeout, "30"]
+              --url, "tcp:sitl1:5760", --configure-failsafe, --connect, tcp/zenoh:7447, --connect-timeout, "30"]
   bridge-f2:
     <<: *fleet
     depends_on:
       zenoh: {condition: service_healthy}
       sitl2: {condition: service_healthy}
     command: [agent, mavlink_bridge, --scenario, configs/sitl_rovers3.yaml, --name, f2,
-              --url, "tcp:sitl2:5760", --connect, tcp/zenoh:7447, --connect-timeout, "30"]
+              --url, "tcp:sitl2:5760", --configure-failsafe, --connect, tcp/zenoh:7447, --connect-timeout, "30"]
 
   ctl-leader:
     <<: *fleet

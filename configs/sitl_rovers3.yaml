@@ -6,9 +6,13 @@
 # The rovers' homes must be where `initial` says (ENU metres about mavlink.origin, which
 # is ArduPilot's default SITL location CMAC); start SITL with those homes (docs/sitl.md):
 #
-#   sim_vehicle.py -v Rover -f rover-skid -I0 --sysid 1 --no-mavproxy -w --use-dir=rover0 -l -35.3632620,149.1652370,584,90   # leader  (0, 0)
-#   sim_vehicle.py -v Rover -f rover-skid -I1 --sysid 2 --no-mavproxy -w --use-dir=rover1 -l -35.3632710,149.1652040,584,90   # f1   (-3, -1)
-#   sim_vehicle.py -v Rover -f rover-skid -I2 --sysid 3 --no-mavproxy -w --use-dir=rover2 -l -35.3632935,149.1651820,584,90   # f2 (-5, -3.5)
+#   sim_vehicle.py -v Rover -f rover-skid -I0 --sysid 1 --no-mavproxy -w --use-dir=rover0 -l -35.36326200,149.16523700,584,90   # leader (0, 0)
+#   sim_vehicle.py -v Rover -f rover-skid -I1 --sysid 2 --no-mavproxy -w --use-dir=rover1 -l -35.36328112,149.16521366,584,90   # f1 (-2.1213, -2.1213)
+#   sim_vehicle.py -v Rover -f rover-skid -I2 --sysid 3 --no-mavproxy -w --use-dir=rover2 -l -35.36330024,149.16519032,584,90   # f2 (-4.2426, -4.2426)
+#
+# Those `initial` poses are the followers' slots at t = 0 (offset l = 3 m, phi = 5*pi/4 in the frame of the
+# robot followed, all facing east): the run starts in formation (tests/test_gcs_failsafe.py checks the homes
+# here, in docs/sitl.md and in docker-compose.yml against fleet.geo and the offsets, within 0.05 m).
 #
 # (start -I0 first: sim_vehicle.py's instance 0 kills every SITL already running.)
 #
@@ -16,11 +20,17 @@
 # Instance N listens on TCP 5760 + 10 N.  Under docker compose the bridges get
 # `--url tcp:sitlN:5760` instead (docker-compose.yml).
 #
-# Limits match ArduPilot Rover's defaults (AR_WPNav, AR_AttitudeControl.cpp): WP_SPEED
-# 2 m/s, ATC_STR_RAT_MAX 120 deg/s (360 in older releases), ATC_ACCEL_MAX 1 m/s^2.  The law
-# is held below the first two (v_max 1.5 m/s, w_max 1 rad/s) and its acceleration at the
-# third (a_max 1 m/s^2), because the rover does not change speed at once.  A SITL frame's
-# .parm file may override them: check with `param show WP_SPEED ATC_*` in MAVProxy.
+# Limits are those of SITL's rover-skid: WP_SPEED 3 m/s (its .parm file,
+# Tools/autotest/default_params/rover-skid.parm, sets CRUISE_SPEED 3, which Rover reads as WP_SPEED;
+# read on Rover 4.7.0-dev SITL, issue 14), ATC_STR_RAT_MAX 120 deg/s and ATC_ACCEL_MAX 1 m/s^2
+# (AR_AttitudeControl.cpp defaults; 360 deg/s in older releases).  The law is held below the first two
+# (v_max 1.5 m/s, w_max 1 rad/s) and its acceleration at the third (a_max 1 m/s^2), because the rover
+# does not change speed at once.  Check with `param show WP_SPEED ATC_*` in MAVProxy.
+#
+# configure_failsafe: true lets each bridge set its rover's GCS failsafe at start (SYSID_MYGCS = 245,
+# FS_GCS_ENABLE 1, FS_ACTION 2 Hold, FS_GCS_TIMEOUT 2 s), so a rover whose bridge dies goes to HOLD by itself
+# (docs/sitl.md, "A rover whose bridge dies").  It writes the autopilot's parameters: here SITL's, which -w
+# wipes at every start.  Set it to false before pointing this file at a vehicle whose parameters you keep.
 name: sitl_rovers3
 step: 0.01
 duration: 120.0
@@ -38,8 +48,10 @@ mavlink:
   arm_timeout: 90.0
   stream_rate_hz: 25.0
   send_rate_hz: 20.0
-  wp_speed: 2.0        # WP_SPEED [m/s]
+  wp_speed: 3.0        # WP_SPEED [m/s] of SITL's rover-skid (Rover's own default is 2)
   turn_rate_max: 120.0 # ATC_STR_RAT_MAX [deg/s]
+  configure_failsafe: true    # the bridges set the GCS failsafe (see above: changes the rovers' parameters)
+  gcs_failsafe_timeout: 2.0   # FS_GCS_TIMEOUT [s]; HOLD FS_GCS_TIMEOUT + FS_TIMEOUT (1.5) after a bridge dies
 # Law: virtual_tracking (Kanayama on the slot) converges to the slot here; the paper's law
 # (li_xiao, constant beta) leaves a steady lateral offset of about 1 m in this echelon
 # (`fleet sim` shows both; docs/laws.md explains why).
@@ -62,10 +74,10 @@ robots:
   - name: f1
     leader: leader
     offset: {l: 3.0, phi: 5*pi/4}
-    initial: {x: -3.0, y: -1.0, theta: 0.0}
+    initial: {x: -2.1213, y: -2.1213, theta: 0.0}   # its slot behind the leader
     mavlink: {url: "tcp:127.0.0.1:5770"}
   - name: f2
     leader: f1
     offset: {l: 3.0, phi: 5*pi/4}
-    initial: {x: -5.0, y: -3.5, theta: 0.0}
+    initial: {x: -4.2426, y: -4.2426, theta: 0.0}   # its slot behind f1
     mavlink: {url: "tcp:127.0.0.1:5780"}

@@ -70,7 +70,8 @@ FILE_TIERS = {
     "test_safety.py": "unit",
     "test_safety_fleet.py": "system",
     "test_schedule.py": "unit",
-    "test_sim.py": "unit",  # (mixed) the CLI test takes fleet_cmd
+    "test_sim.py": "unit",
+    "test_sitl_homes.py": "unit",  # (mixed) the CLI test takes fleet_cmd
     "test_style.py": "system",  # runs ruff
     "test_transport.py": "system",  # (mixed) the key layout alone: unit
     "test_untrusted_unit.py": "unit",

@@ -106,6 +106,9 @@ def run(tmp_path_factory):
     origin = geo.Geodetic(o.lat, o.lon, o.alt)
     d = yaml.safe_load(SITL3.read_text())
     d["duration"] = DURATION_S
+    # The ground station's MANUAL on f2 is read after the bridges left; with the bridges as the rovers' GCS,
+    # Rover's GCS failsafe would (rightly) put f2 in HOLD 3.5 s later.  That is test_mavlink_failsafe.py's.
+    d["mavlink"]["configure_failsafe"] = False
     ports: dict[str, int] = {}
     emus: list[subprocess.Popen] = []
     p = None

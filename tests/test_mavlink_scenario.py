@@ -48,11 +48,19 @@ def test_robot_link_settings_are_the_top_level_defaults_with_its_own_on_top():
     sc = scenario.load(SITL3)
     assert sc.mavlink_robots == ["leader", "f1", "f2"]
     m = sc.mavlink_of("f1")
-    assert m.url == "tcp:127.0.0.1:5770" and m.wp_speed == 2.0 and m.arm_timeout == 90.0 and m.source_system == 245
+    assert m.url == "tcp:127.0.0.1:5770" and m.wp_speed == 3.0 and m.arm_timeout == 90.0 and m.source_system == 245
     sc2 = scenario.parse(mutate(_set("robots", 1, "mavlink", {"url": "udpin:0.0.0.0:14551", "arm_timeout": 5})))
     m2 = sc2.mavlink_of("f1")
     assert m2.url == "udpin:0.0.0.0:14551" and m2.arm_timeout == 5.0 and m2.stream_rate_hz == 25.0
     assert sc2.mavlink_of("leader").arm_timeout == 90.0
+    # the GCS failsafe step: asked for in sitl_rovers3 (SITL's parameters), off unless a file says so
+    assert m.configure_failsafe and m.gcs_failsafe_timeout == 2.0
+    sc3 = scenario.parse(mutate(_drop("mavlink", "configure_failsafe")))
+    assert not sc3.mavlink_of("f1").configure_failsafe
+    sc4 = scenario.parse(
+        mutate(_set("robots", 2, "mavlink", {"url": "tcp:127.0.0.1:5780", "configure_failsafe": False}))
+    )
+    assert not sc4.mavlink_of("f2").configure_failsafe and sc4.mavlink_of("f1").configure_failsafe
 
 
 def test_backend_per_robot_overrides_the_scenario_default():
@@ -77,9 +85,11 @@ def test_backend_per_robot_overrides_the_scenario_default():
         (mutate(_set("mavlink", "stream_rate_hz", 5)), ["mavlink.stream_rate_hz", "20"]),
         (mutate(_set("mavlink", "wp_spede", 2)), ["mavlink.wp_spede", "unknown key"]),
         (mutate(_set("robots", 0, "mavlink", "origin", {"lat": 0, "lon": 0})), ["robots.0.mavlink.origin", "unknown"]),
-        (mutate(_set("control", "limits", "v_max", 2.5)), ["control.limits", "wp_speed 2 m/s"]),
+        (mutate(_set("control", "limits", "v_max", 3.5)), ["control.limits", "wp_speed 3 m/s"]),
         (mutate(_drop("control", "limits", "w_max")), ["control.limits", "w_max must be set"]),
-        (mutate(_set("robots", 0, "motion", "segments", 0, "v", 3.0)), ["robots.0.motion", "exceeds"]),
+        (mutate(_set("robots", 0, "motion", "segments", 0, "v", 3.5)), ["robots.0.motion", "exceeds"]),
+        (mutate(_set("mavlink", "gcs_failsafe_timeout", 1.0)), ["mavlink.gcs_failsafe_timeout", "2"]),
+        (mutate(_set("mavlink", "configure_failsafe", "yes")), ["mavlink.configure_failsafe", "boolean"]),
         (mutate(_set("backend", "ros")), ["backend", "'sim' or 'mavlink'"]),
     ],
 )
@@ -109,6 +119,7 @@ def test_bad_mavlink_scenario_or_flag_exits_2_with_one_line(tmp_path):
         ["up", str(bad), "--out", str(tmp_path / "o")],
         ["agent", "mavlink_bridge", "--scenario", str(SITL3), "--name", "f1", "--url", "tcp:nohost"],
         ["agent", "sim_robot", "--scenario", str(SITL3), "--name", "f1"],
+        ["agent", "follower", "--scenario", str(SITL3), "--name", "f1", "--configure-failsafe"],
     ):
         rc, lines = _run(args)
         assert rc == 2 and len(lines) == 1 and lines[0].startswith("error:"), (args, lines)
