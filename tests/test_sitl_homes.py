@@ -1,9 +1,9 @@
 """The SITL homes documented for configs/sitl_rovers3.yaml start the formation on its slots.
 
 Every `-l LAT,LON,ALT,HEADING` (sim_vehicle.py) and `--home LAT,LON,ALT` (the emulator) line in the
-scenario's comments and in docs/sitl.md, converted with ``fleet.geo`` about ``mavlink.origin``, must be
-the robot's ``initial`` pose, and each follower's ``initial`` pose its slot at t = 0 (the offset placed on
-the robot it follows, ``fleet.model.follower_from_relative``), within 0.05 m.
+scenario's comments, docs/sitl.md, docs/mavlink.md and README.md, converted with ``fleet.geo`` about
+``mavlink.origin``, must be the robot's ``initial`` pose, and each follower's ``initial`` pose its slot at
+t = 0 (the offset placed on the robot it follows, ``fleet.model.follower_from_relative``), within 0.05 m.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ TOL_M = 0.05
 SC = scenario.load(SITL3)
 ORIGIN = geo.Geodetic(SC.mavlink.origin.lat, SC.mavlink.origin.lon, SC.mavlink.origin.alt)
 SITL_LINE = re.compile(r"-I(\d) .*?-l (-?[\d.]+),(-?[\d.]+),([\d.]+),([\d.]+)")
-EMU_LINE = re.compile(r"--port 5(\d)\d0 --home[ =](-?[\d.]+),(-?[\d.]+),([\d.]+) --heading ([\d.]+)")
+EMU_LINE = re.compile(r"--port 57([678])0 --home[ =](-?[\d.]+),(-?[\d.]+),([\d.]+) --heading ([\d.]+)")
 NAMES = ["leader", "f1", "f2"]  # instance N = robot N (ports 5760 + 10 N)
 
 
@@ -30,11 +30,11 @@ def _homes(path) -> list[tuple[str, float, float, float]]:
     """(robot, lat, lon, heading) of every documented start line."""
     out = []
     for line in path.read_text().splitlines():
-        for rx in (SITL_LINE, EMU_LINE):
+        for rx, first in ((SITL_LINE, 0), (EMU_LINE, 6)):  # -I N; --port 5760 + 10 N
             m = rx.search(line)
             if m:
                 n, lat, lon, _alt, hdg = m.groups()
-                out.append((NAMES[int(n)], float(lat), float(lon), float(hdg)))
+                out.append((NAMES[int(n) - first], float(lat), float(lon), float(hdg)))
     return out
 
 
@@ -49,7 +49,9 @@ def test_followers_start_on_their_slots():
         assert math.hypot(x - slot.x, y - slot.y) < TOL_M and th == slot.theta, r.name
 
 
-@pytest.mark.parametrize("path", [SITL3, ROOT / "docs" / "sitl.md"], ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "path", [SITL3, ROOT / "docs" / "sitl.md", ROOT / "docs" / "mavlink.md", ROOT / "README.md"], ids=lambda p: p.name
+)
 def test_documented_homes_are_the_initial_poses(path):
     homes = _homes(path)
     assert {h[0] for h in homes} == set(NAMES), homes  # every robot's home is given
