@@ -6,7 +6,7 @@ Read in ArduPilot's source (docs/sitl.md, "A rover whose bridge dies", quotes th
   Auto; default 0), ``FS_ACTION`` (0 Nothing, 1 RTL, 2 Hold, 3 SmartRTL or RTL, 4 SmartRTL or Hold, 5
   Terminate; default 2 = Hold), ``FS_TIMEOUT`` (1.5 s: how long a failsafe condition must persist before
   the action), ``SYSID_MYGCS`` (255), ``FS_OPTIONS`` bit 0 (failsafe also active in HOLD), and in
-  ``ParametersG2`` ``FS_GCS_TIMEOUT`` (5 s, range 2-120).
+  ``ParametersG2`` ``FS_GCS_TIMEOUT`` (5 s, range 2-120; added in Rover 4.4, ArduPilot PR #22794).
 - ``Rover/Rover.cpp`` ``gcs_failsafe_check`` (10 Hz): nothing when FS_GCS_ENABLE is 0 or the GCS was never
   seen; else the GCS failsafe condition is ``now - last_seen >= FS_GCS_TIMEOUT``.
 - ``Rover/failsafe.cpp`` ``failsafe_trigger``: the action runs once the condition has held for more than
@@ -31,9 +31,9 @@ FS_ACTION_NAMES = {0: "Nothing", 1: "RTL", 2: "Hold", 3: "SmartRTL or RTL", 4: "
 FS_GCS_DISABLED, FS_GCS_ENABLED, FS_GCS_ENABLED_CONTINUE_MISSION = 0, 1, 2
 FS_OPTION_ACTIVE_IN_HOLD = 1  # FS_OPTIONS bit 0
 
-# The GCS id parameter's names: Rover 4.5/4.6 SYSID_MYGCS; ArduPilot master (4.7.0-dev) MAV_GCS_SYSID.
+# The GCS id parameter's names: Rover 4.5/4.6 SYSID_MYGCS; ArduPilot 4.7 MAV_GCS_SYSID (PR #29617, 2025).
 GCS_SYSID_PARAMS = ("SYSID_MYGCS", "MAV_GCS_SYSID")
-# Before FS_GCS_TIMEOUT existed, Rover.cpp compared with a fixed 2000 ms.
+# Before FS_GCS_TIMEOUT (Rover 4.4), Rover.cpp compared with a fixed 2000 ms.
 LEGACY_GCS_TIMEOUT_S = 2.0
 FS_GCS_TIMEOUT_RANGE_S = (2.0, 120.0)  # its @Range in Rover/Parameters.cpp
 
@@ -49,7 +49,8 @@ class Wanted(NamedTuple):
 
 def wanted(gcs_sysid_param: str, source_system: int, gcs_timeout_s: float) -> list[Wanted]:
     """What the bridge sets, in this order: the GCS id = the bridge's own system id (its heartbeat is then
-    the one the failsafe watches), the failsafe on, Hold as its action, and its timeout [s]."""
+    the one the failsafe watches), the failsafe on, Hold as its action, and its timeout [s] (optional:
+    firmware before Rover 4.4 has none)."""
     return [
         Wanted(gcs_sysid_param, float(source_system)),
         Wanted("FS_GCS_ENABLE", float(FS_GCS_ENABLED)),

@@ -259,3 +259,63 @@ def test_a_bridge_finding_its_rover_armed_in_guided_sends_hold_first(run):
     modes = [r["fields"]["param2"] for r in commands if r["fields"].get("command") == mavlink.MAV_CMD_DO_SET_MODE]
     assert modes[:2] == [HOLD, GUIDED]
     assert run["modes_restarted"] == (GUIDED, True)
+
+
+def test_bridge_sets_the_gcs_id_by_its_newer_name_on_newer_firmware(tmp_path):
+    """ArduPilot 4.7 names the GCS id MAV_GCS_SYSID: no answer to SYSID_MYGCS, so the bridge uses that."""
+    port = transport.free_port()
+    rec = tmp_path / "rec.jsonl"
+    emu = subprocess.Popen(
+        [
+            *(
+                *FLEET,
+                "agent",
+                "mavlink-rover-emulator",
+                "--port",
+                str(port),
+                f"--home={HOMES['fs']}",
+                "--ekf-delay",
+                "0",
+            ),
+            *("--record", str(rec), "--gcs-sysid-param", "MAV_GCS_SYSID"),
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        ready, _, _ = select.select([emu.stdout], [], [], 30.0)
+        assert ready and emu.stdout.readline().startswith(b"listening")
+        scn = tmp_path / "one.yaml"
+        scn.write_text(SCENARIO.format(bridge=BRIDGE, gcs_timeout=GCS_TIMEOUT_S, port_fs=port, port_nofs=port + 1))
+        b = spawn(
+            [
+                *(
+                    "agent",
+                    "mavlink_bridge",
+                    "--scenario",
+                    str(scn),
+                    "--name",
+                    "nofs",
+                    "--url",
+                    f"tcp:127.0.0.1:{port}",
+                ),
+                *("--configure-failsafe", "--listen", f"tcp/127.0.0.1:{transport.free_port()}"),
+                *("--start-at", str(time.time() + 300)),
+            ],
+            log=tmp_path / "bridge.log",
+        )
+        try:
+            assert wait_for(lambda: "ready" in (tmp_path / "bridge.log").read_text(errors="replace"), 30.0)
+        finally:
+            b.send_signal(signal.SIGTERM)
+            b.wait(20)
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        emu.wait(10)
+    recs = _records(rec)
+    reads = [r["fields"]["param_id"] for r in recs if r["type"] == "PARAM_REQUEST_READ"]
+    assert list(dict.fromkeys(reads))[:2] == ["SYSID_MYGCS", "MAV_GCS_SYSID"]  # the old name first, unanswered
+    sets = {r["fields"]["param_id"]: r["fields"]["param_value"] for r in recs if r["type"] == "PARAM_SET"}
+    assert sets == {"MAV_GCS_SYSID": BRIDGE, "FS_GCS_ENABLE": 1.0, "FS_ACTION": 2.0, "FS_GCS_TIMEOUT": GCS_TIMEOUT_S}

@@ -488,7 +488,7 @@ class _Bridge:
             for w in gcs_failsafe.wanted(gcs_param, bs.source_system, bs.gcs_failsafe_timeout_s):
                 if w.optional and values.get(w.name) is None:
                     log.warning(
-                        "%s: the rover has no %s (firmware before it): its GCS timeout is a fixed %g s",
+                        "%s: the rover has no %s (firmware before Rover 4.4): its GCS timeout is a fixed %g s",
                         bs.name,
                         w.name,
                         gcs_failsafe.LEGACY_GCS_TIMEOUT_S,
