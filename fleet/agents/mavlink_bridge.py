@@ -505,23 +505,21 @@ class _Bridge:
         if not probs:
             done = "set" if bs.configure_failsafe else "in place"
             self.stats["gcs_failsafe"] = done
-            log.info(
-                "%s: GCS failsafe %s: %s = %d, FS_GCS_ENABLE %g, FS_ACTION %g: if this bridge dies, the rover goes to %s",
-                bs.name,
-                done,
-                gcs_param,
-                bs.source_system,
-                values["FS_GCS_ENABLE"],
-                values["FS_ACTION"],
-                within,
+            self.status.set(
+                "connected",
+                f"GCS failsafe {done}: {gcs_param} = {bs.source_system}, FS_GCS_ENABLE {values['FS_GCS_ENABLE']:g}, "
+                f"FS_ACTION {values['FS_ACTION']:g}: if this bridge dies, the rover goes to {within}",
+                link,
             )
             return
         self.stats["gcs_failsafe"] = "not set"
-        log.warning(
-            "%s: the rover's GCS failsafe will not stop it if this bridge dies (%s); with the user's consent, "
-            "mavlink.configure_failsafe: true (or --configure-failsafe) lets the bridge set it (docs/sitl.md)",
-            bs.name,
-            "; ".join(probs),
+        # A status (fleet up prints it), logged as a warning, once: the start-up runs once per bridge.
+        self.status.set(
+            "connected",
+            f"the rover's GCS failsafe will not stop it if this bridge dies ({'; '.join(probs)}); with the user's "
+            "consent, mavlink.configure_failsafe: true (or --configure-failsafe) lets the bridge set it (docs/sitl.md)",
+            link,
+            warn=True,
         )
 
     def drive(self, link: RoverLink, start: float) -> None:
