@@ -416,6 +416,10 @@ class RoverLink:
         """
         return self._cmd.request_streams(rate_hz)
 
+    def send_heartbeat(self) -> None:
+        """The bridge's HEARTBEAT now, besides the reader's once a second (``_read_loop``)."""
+        self._send(heartbeat_message())
+
     def read_param(self, name: str) -> tuple[float, int] | None:
         """PARAM_REQUEST_READ by name: (value, MAV_PARAM_TYPE), or None when no PARAM_VALUE answers."""
         return self._cmd.param(name)

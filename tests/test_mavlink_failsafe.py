@@ -27,7 +27,7 @@ import pytest
 from fleetcheck import FLEET, REPO, kill_tree, spawn, wait_file
 from mav_helpers import wait_for
 
-from fleet import transport
+from fleet import mavproto, transport
 from fleet.mavproto import GUIDED, HOLD, mavlink
 
 pytestmark = pytest.mark.slow  # one fleet up of two rovers, ~20 s
@@ -89,6 +89,7 @@ class Watch:
         self.heartbeats: list[tuple[float, int, bool]] = []
         self.speeds: list[tuple[float, float]] = []
         self.params: dict[str, float] = {}
+        self.texts: list[tuple[float, str]] = []
         self._stop = threading.Event()
         # the emulator streams per link, as ArduPilot does: ask for positions on this one
         self.c.mav.command_long_send(
@@ -117,6 +118,8 @@ class Watch:
                 self.heartbeats.append((now, m.custom_mode, bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)))
             elif m.get_type() == "GLOBAL_POSITION_INT":
                 self.speeds.append((now, math.hypot(m.vx, m.vy) / 100.0))
+            elif m.get_type() == "STATUSTEXT":
+                self.texts.append((now, mavproto.statustext_str(m)))
             elif m.get_type() == "PARAM_VALUE":
                 pid = m.param_id.decode() if isinstance(m.param_id, bytes) else m.param_id
                 self.params[pid.rstrip("\x00")] = m.param_value
@@ -176,6 +179,12 @@ def run(tmp_path_factory):
         time.sleep(max(time.time() - res["t_kill"], 2 * (GCS_TIMEOUT_S + FS_TIMEOUT_S)))
         t_end = time.time()
         res["modes"] = {n: w.mode() for n, w in watches.items()}
+        # figures for the report (printed, not asserted): when each rover stood still, and fs's HOLD
+        res["t_stop"] = {
+            n: next((t for t, v in w.speeds if t > res["t_kill"] and v == 0.0), None) for n, w in watches.items()
+        }
+        res["t_hold"] = next((t for t, m, _ in watches["fs"].heartbeats if t > res["t_kill"] and m == HOLD), None)
+        res["t_fs_text"] = next((t for t, x in watches["fs"].texts if x == "GCS Failsafe"), None)
         res["nofs_modes_after_kill"] = {m for t, m, _ in watches["nofs"].heartbeats if t > res["t_kill"]}
         res["speeds_end"] = {n: [s for t, s in w.speeds if t > t_end - 1.0] for n, w in watches.items()}
         res["params_fs"] = {
@@ -240,7 +249,13 @@ def test_killed_bridge_rover_with_failsafe_goes_to_hold_and_stops(run):
     # on the emulator's own clock: not before FS_GCS_TIMEOUT + FS_TIMEOUT after the bridge's last heartbeat
     waited = fired[0]["t"] - fired[0]["fields"]["last_seen_t"]
     assert waited > GCS_TIMEOUT_S + FS_TIMEOUT_S
-    print(f"GCS failsafe {waited:.2f} s after the bridge's last heartbeat (FS_GCS_TIMEOUT + FS_TIMEOUT = 3.5 s)")
+    k = run["t_kill"]
+    print(
+        f"\nGCS failsafe {waited:.2f} s after the bridge's last heartbeat (FS_GCS_TIMEOUT + FS_TIMEOUT = 3.5 s); "
+        f"after the SIGKILL: fs stood still at {run['t_stop']['fs'] - k:.2f} s, 'GCS Failsafe' at "
+        f"{run['t_fs_text'] - k:.2f} s, a HOLD heartbeat at {run['t_hold'] - k:.2f} s; "
+        f"nofs stood still at {run['t_stop']['nofs'] - k:.2f} s (GUIDED timeout)"
+    )
 
 
 def test_killed_bridge_rover_without_failsafe_stops_but_stays_guided(run):

@@ -499,6 +499,9 @@ class _Bridge:
                     back = "no PARAM_VALUE answered" if got is None else f"it reads back {got:g}"
                     raise FailsafeRefused(f"GCS failsafe: the rover refused {w.name} = {w.value:g} ({back})")
                 values[w.name] = got
+            # Rover never fails safe for a GCS it has not seen ("we've never seen the GCS", Rover.cpp): a
+            # heartbeat now, under the new GCS id, arms the failsafe before anything can move the rover.
+            link.send_heartbeat()
         probs = gcs_failsafe.problems(values, gcs_param, bs.source_system)
         after = gcs_failsafe.stop_after_s(values)
         within = f"HOLD {after:g} s after the bridge's last heartbeat" if after is not None else "HOLD"
