@@ -9,8 +9,11 @@ idle, ok, stale, link_lost, takeover, refused, stopped), so `fleet up` can show 
 
 Start-up, before the liveliness token (a token means "ready to drive"): connect by URL
 (retrying while the autopilot boots, up to ``connect_timeout``), check it is ArduPilot
-Rover, request the telemetry rates, set GUIDED and arm (``arm_timeout``; SITL accepts
-arming ~40-45 s after it starts).  Then each command, clipped to the rover's limits, is
+Rover, HOLD first if it is armed in GUIDED (a bridge before this one died mid-run),
+request the telemetry rates, read (with ``configure_failsafe``: set, and read back) the
+rover's GCS failsafe parameters so that a dead bridge leaves a rover that stops by itself
+(``fleet.gcs_failsafe``), set GUIDED and arm (``arm_timeout``; SITL accepts arming
+~40-45 s after it starts).  Then each command, clipped to the rover's limits, is
 sent as a SET_POSITION_TARGET_LOCAL_NED (BODY_NED, 0x05C7) at once and re-sent at least
 every ``1 / send_rate_hz`` (``VelocityStreamer.tick``, driven from this loop).
 
