@@ -13,7 +13,8 @@ returns.  It reproduces what a bridge relies on, following ArduPilot's source
   as firmware older than the command); the SET_MODE message, acked as command 11;
   REQUEST_DATA_STREAM for the POSITION and EXTRA1 groups (no ACK, as in ArduPilot).
 - A simulated EKF that is ready ``ekf_delay_s`` after boot (SITL: about 40-45 s).
-  Before that, arming fails (MAV_RESULT_FAILED + "PreArm: Need Position Estimate"),
+  Before that, arming fails (MAV_RESULT_FAILED + "PreArm: Need Position Estimate", or with
+  ``arm_texts = SITL_ARM_TEXTS`` the texts real SITL sends while it starts, in turn),
   entering a position mode while armed fails ("Flight mode change failed"), and
   there is no EKF origin, so GUIDED targets are ignored and LOCAL_POSITION_NED is
   not sent.  As in ArduPilot, a *disarmed* rover may enter GUIDED at any time.
@@ -133,6 +134,19 @@ class _Channel:
     next_due: dict[int, float] = field(default_factory=dict)
 
 
+# Arming refusals before the EKF is ready.  The emulator's own one, and what Rover 4.7.0-dev SITL
+# (rover-skid) sent while it started (issue 14), in that order; SITL's timing of each was not recorded,
+# so the emulator spreads them evenly over its EKF delay.
+EMULATOR_ARM_TEXTS = ("PreArm: Need Position Estimate",)
+SITL_ARM_TEXTS = (
+    "Arm: System not initialised",
+    "Accels inconsistent",
+    "Gyros inconsistent",
+    "AHRS: waiting for home",
+    "AHRS: not using configured AHRS type",
+)
+
+
 # --------------------------------------------------------------------------- GCS failsafe and parameters
 
 
@@ -144,6 +158,7 @@ class GcsFailsafeMixin:
     """
 
     t: float
+    ekf_delay_s: float
     mode: int
     armed: bool
     target: GuidedTarget | None
@@ -160,7 +175,15 @@ class GcsFailsafeMixin:
     def _record(self, channel: int, msg: Any, outcome: str) -> None:
         raise NotImplementedError
 
+    def arm_refusal_text(self) -> str:
+        """The reason sent with an arming refusal before the EKF is ready: ``arm_texts`` in turn, each for an
+        equal share of ``ekf_delay_s``."""
+        texts = self.arm_texts
+        share = self.t / self.ekf_delay_s if self.ekf_delay_s > 0 else 1.0
+        return texts[min(len(texts) - 1, int(share * len(texts)))]
+
     def _init_gcs_failsafe(self) -> None:
+        self.arm_texts: tuple[str, ...] = EMULATOR_ARM_TEXTS
         self.fs_params = GcsFailsafeParams()
         self.gcs_failsafe = gcs_failsafe.GcsFailsafe()
         # The GCS id parameter's name as this firmware has it: Rover 4.5/4.6 SYSID_MYGCS; master MAV_GCS_SYSID.
@@ -535,7 +558,7 @@ class RoverModel(GcsFailsafeMixin):
             if self.armed:
                 return mavlink.MAV_RESULT_ACCEPTED
             if not self.ekf_ready:
-                self._pending_texts.append(self._text(mavlink.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate"))
+                self._pending_texts.append(self._text(mavlink.MAV_SEVERITY_CRITICAL, self.arm_refusal_text()))
                 return mavlink.MAV_RESULT_FAILED
             self.armed = True
             self._pending_texts.append(self._text(mavlink.MAV_SEVERITY_INFO, "Throttle armed"))

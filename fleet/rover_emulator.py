@@ -32,7 +32,7 @@ from typing import Any, Literal, TextIO
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fleet import geo, mavproto
-from fleet.mavemu import Outgoing, RoverModel, RoverParams
+from fleet.mavemu import EMULATOR_ARM_TEXTS, SITL_ARM_TEXTS, Outgoing, RoverModel, RoverParams
 from fleet.mavproto import mavlink
 
 log = logging.getLogger("mavlink_rover_emulator")
@@ -246,6 +246,9 @@ class EmulatorCfg(BaseModel):
     fs_action: int = Field(2, ge=0, le=5, description="FS_ACTION: 0 Nothing, 1 RTL, 2 Hold, ... 5 Terminate")
     fs_timeout_s: float = Field(1.5, ge=0, description="FS_TIMEOUT [s]: persistence before the action")
     fs_gcs_timeout_s: float = Field(5.0, ge=0, description="FS_GCS_TIMEOUT [s]: no GCS heartbeat for this long")
+    arm_texts: Literal["emulator", "sitl"] = Field(
+        "emulator", description="arming refusal texts before the EKF is ready: the emulator's, or real SITL's"
+    )
     gcs_sysid_param: Literal["SYSID_MYGCS", "MAV_GCS_SYSID"] = Field(
         "SYSID_MYGCS", description="the GCS id parameter's name (Rover 4.5/4.6; master: MAV_GCS_SYSID)"
     )
@@ -283,6 +286,7 @@ def main(cfg: EmulatorCfg) -> int:
 def _set_failsafe_params(model: RoverModel, cfg: EmulatorCfg) -> None:
     """The GCS failsafe parameters the rover boots with (as if stored in its eeprom)."""
     model.gcs_sysid_param = cfg.gcs_sysid_param
+    model.arm_texts = SITL_ARM_TEXTS if cfg.arm_texts == "sitl" else EMULATOR_ARM_TEXTS
     for name, value in (
         (cfg.gcs_sysid_param, cfg.sysid_mygcs),
         ("FS_GCS_ENABLE", cfg.fs_gcs_enable),
@@ -329,6 +333,12 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
     ap.add_argument("--signing-key-file", help="MAVLink 2 signing key (64 hex digits or a passphrase)")
     ap.add_argument("--signing-key-env", default=None, help="environment variable holding the signing key")
     ap.add_argument("--record", help="write received messages as JSON lines to this file")
+    ap.add_argument(
+        "--arm-texts",
+        choices=["emulator", "sitl"],
+        default="emulator",
+        help="arming refusals before the EKF is ready: the emulator's one text, or real SITL's in turn",
+    )
     _add_failsafe_args(ap)
     # "--home -35.36,149.16" would read as an option (argparse takes only plain negative numbers as values).
     args = list(sys.argv[1:] if argv is None else argv)
@@ -361,6 +371,7 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
             fs_timeout_s=a.fs_timeout,
             fs_gcs_timeout_s=a.fs_gcs_timeout,
             gcs_sysid_param=a.gcs_sysid_param,
+            arm_texts=a.arm_texts,
         )
     except ValidationError as e:
         err = e.errors()[0]

@@ -134,6 +134,21 @@ def test_arming_is_refused_until_the_ekf_is_ready_with_a_prearm_reason():
     assert m.base_mode() & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
+def test_with_sitls_texts_the_refusals_are_real_sitls_in_turn():
+    from fleet.mavemu import SITL_ARM_TEXTS
+
+    m = RoverModel(HOME, ekf_delay_s=5.0)
+    m.arm_texts = SITL_ARM_TEXTS
+    seen = []
+    for _ in range(5):
+        out = _cmd(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert _ack_result(out) == mavlink.MAV_RESULT_FAILED
+        seen += _texts(out)
+        m.step(1.0)
+    assert seen == list(SITL_ARM_TEXTS)  # what Rover 4.7.0-dev SITL said while it started, in that order
+    assert _ack_result(_cmd(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == mavlink.MAV_RESULT_ACCEPTED
+
+
 def test_armed_rover_cannot_enter_guided_without_ekf():
     m = RoverModel(HOME, ekf_delay_s=1.0)
     m.armed = True  # e.g. armed in MANUAL by the pilot, EKF lost
