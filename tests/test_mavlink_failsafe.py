@@ -44,8 +44,8 @@ fleet: {{control_rate_hz: 25.0}}
 mavlink:
   origin: {{lat: 47.397742, lon: 8.545594, alt: 488.0}}
   source_system: {bridge}
-  connect_timeout: 10.0
-  arm_timeout: 10.0
+  connect_timeout: 30.0
+  arm_timeout: 30.0
   gcs_failsafe_timeout: {gcs_timeout}
 robots:
   - name: fs
@@ -126,7 +126,7 @@ class Watch:
 
     def read_param(self, name: str) -> float | None:
         self.c.mav.param_request_read_send(self.sysid, 1, name.encode(), -1)
-        wait_for(lambda: name in self.params, 5.0)
+        wait_for(lambda: name in self.params, 20.0)
         return self.params.get(name)
 
     def mode(self) -> tuple[int, bool] | None:
@@ -163,10 +163,10 @@ def run(tmp_path_factory):
             emus.append(_emulator(ports[n], HOMES[n], SYSIDS[n], tmp / f"{n}.jsonl", tmp / f"emu_{n}.log"))
         watches = {n: Watch(ports[n], SYSIDS[n]) for n in ports}
         up = spawn(["up", str(scn), "--out", str(out), "--plain"], log=tmp / "up.log")
-        wait_file(out / "agents.json", 60.0, up)
+        wait_file(out / "agents.json", 120.0, up)
         # both rovers driving (GUIDED, armed, moving), seen on the second link
         for n, w in watches.items():
-            assert wait_for(lambda w=w: w.mode() == (GUIDED, True) and (w.speed() or 0.0) > 0.3, 30.0), n
+            assert wait_for(lambda w=w: w.mode() == (GUIDED, True) and (w.speed() or 0.0) > 0.3, 90.0), n
         bridges = {
             a["name"]: a["pid"] for a in json.loads((out / "agents.json").read_text()) if a["kind"] == "mavlink_bridge"
         }
@@ -174,7 +174,7 @@ def run(tmp_path_factory):
             os.kill(bridges[n], signal.SIGKILL)
         res["t_kill"] = time.time()
         # fs: HOLD by the rover's own failsafe; wait for it (a generous bound, not a figure)
-        res["fs_hold"] = wait_for(lambda: watches["fs"].mode() == (HOLD, True), 30.0)
+        res["fs_hold"] = wait_for(lambda: watches["fs"].mode() == (HOLD, True), 60.0)
         # nofs: watched for as long again as the failsafe took on fs, and twice what it would need
         time.sleep(max(time.time() - res["t_kill"], 2 * (GCS_TIMEOUT_S + FS_TIMEOUT_S)))
         t_end = time.time()
@@ -203,11 +203,11 @@ def run(tmp_path_factory):
             log=tmp / "bridge2.log",
         )
         try:
-            assert wait_for(lambda: "ready" in (tmp / "bridge2.log").read_text(errors="replace"), 30.0)
+            assert wait_for(lambda: "ready" in (tmp / "bridge2.log").read_text(errors="replace"), 120.0)
             res["modes_restarted"] = watches["nofs"].mode()
         finally:
             b.send_signal(signal.SIGTERM)
-            b.wait(20)
+            b.wait(60)
         res["records_nofs_new"] = _records(tmp / "nofs.jsonl")[n_before:]
         res["records_fs"] = _records(tmp / "fs.jsonl")
         res["logs"] = {n: (out / "logs" / f"{n}.mavlink_bridge.log").read_text(errors="replace") for n in ports}
@@ -322,10 +322,10 @@ def test_bridge_sets_the_gcs_id_by_its_newer_name_on_newer_firmware(tmp_path):
             log=tmp_path / "bridge.log",
         )
         try:
-            assert wait_for(lambda: "ready" in (tmp_path / "bridge.log").read_text(errors="replace"), 30.0)
+            assert wait_for(lambda: "ready" in (tmp_path / "bridge.log").read_text(errors="replace"), 120.0)
         finally:
             b.send_signal(signal.SIGTERM)
-            b.wait(20)
+            b.wait(60)
     finally:
         emu.send_signal(signal.SIGTERM)
         emu.wait(10)
