@@ -231,6 +231,8 @@ def _run(
         by[name] = b
         robots.append(b)
     followers = [b for b in robots if b.motion is None]
+    if any(sc.dynamics_of(r.name) is not None for r in sc.robots):
+        raise ValueError("the batch engine does not run a rover response model (dynamics:); it drives ideal unicycles")
     if any(b.core.trail is not None for b in followers):
         raise ValueError("the batch engine does not run formation.frame: path (it keeps no trail per sample)")
     # the robots whose reference a follower places its slot on (reference and blend modes)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from fleet import chain, control, formation, motion, offset, reconfig, safety
+from fleet import chain, control, dynamics, formation, motion, offset, reconfig, safety
 from fleet.follower import FollowerCore, LeaderCore
 from fleet.model import follower_from_relative, wrap_angle
 from fleet.scenario import ConstantMotionCfg, ControlCfg, OffsetCfg, Scenario, SegmentsMotionCfg
@@ -39,6 +39,16 @@ def build_motion(m: ConstantMotionCfg | SegmentsMotionCfg | None) -> motion.Moti
         tuple(s.w for s in m.segments),
         m.repeat,
     )
+
+
+def build_dynamics(sc: Scenario, name: str) -> dynamics.DynamicsParams | None:
+    """Robot ``name``'s response model (``fleet.dynamics``); None: the ideal unicycle (no ``dynamics:``, or one
+    with every element off)."""
+    d = sc.dynamics_of(name)
+    if d is None:
+        return None
+    p = dynamics.DynamicsParams(d.tau_v, d.tau_w, d.dead_time, d.a_max, d.alpha_max)
+    return None if p.ideal else p
 
 
 def top_speed(sc: Scenario) -> float:

@@ -378,6 +378,14 @@ def run_sweep(
             f"{path_frame[0]} has it): use fleet sim or fleet compare",
             "formation.frame",
         )
+    with_dyn = [r.name for r in sc.robots if sc.dynamics_of(r.name) is not None]
+    if with_dyn:
+        raise ScenarioError(
+            scenario_path,
+            f"fleet sweep does not run a rover response model (its batch engine drives ideal unicycles; "
+            f"{with_dyn[0]} has one): use fleet sim or fleet compare",
+            "dynamics",
+        )
     if samples * len(sc.robots) * steps > MAX_SWEEP_WORK:
         raise CliError(
             f"--samples {samples}: {samples} samples x {len(sc.robots)} robots x {steps} steps is more than the "

@@ -275,6 +275,31 @@ class ControlCfg(_Strict):
     limits: LimitsCfg = LimitsCfg()
     virtual_tracking: VirtualTrackingCfg = VirtualTrackingCfg()
     desai_lpsi: DesaiCfg = DesaiCfg()
+    lag_compensation: bool = Field(
+        True,
+        strict=True,
+        description="with the follower's own `dynamics:` given: feed the law its own pose predicted over the "
+        "model's dead time and lag from the commands already sent (docs/sitl.md); no effect without `dynamics:`",
+    )
+
+
+# --------------------------------------------------------------------------- rover response
+
+
+MAX_DEAD_TIME = 10.0  # [s] a dead time beyond this is not a rover's command path
+
+
+class DynamicsCfg(_Strict):
+    """A robot's response to its commands (``fleet.dynamics``, eqs. D1-D3): a dead time, rate limits and a
+    first-order lag per channel, between the commanded (v, w) and the applied one.  Absent: the ideal unicycle."""
+
+    tau_v: NonNegDuration = Field(0.0, le=100.0, description="time constant of the speed's first-order lag [s]")
+    tau_w: NonNegDuration = Field(0.0, le=100.0, description="time constant of the turn rate's first-order lag [s]")
+    dead_time: NonNegDuration = Field(
+        0.0, le=MAX_DEAD_TIME, description="delay from a command to the start of its effect [s]"
+    )
+    a_max: Accel | None = Field(None, description="rate limit of the speed target [m/s^2]; omit for none")
+    alpha_max: Accel | None = Field(None, description="rate limit of the turn-rate target [rad/s^2]; omit for none")
 
 
 # --------------------------------------------------------------------------- robots
@@ -484,6 +509,11 @@ class RobotCfg(_Strict):
     mavlink: MavlinkLinkCfg | None = Field(
         None, description="mavlink robots: overrides of the top-level mavlink section"
     )
+    dynamics: DynamicsCfg | None = Field(
+        None,
+        description="its response to commands (fleet sim, sim_robot, the emulator); overrides the scenario's "
+        "dynamics key by key",
+    )
 
     @model_validator(mode="after")
     def _roles(self) -> RobotCfg:
@@ -631,6 +661,9 @@ class Scenario(_Strict):
     changes: list[ChangeCfg] = Field(
         default_factory=list, max_length=1000, description="changes of the formation while it runs, by time"
     )
+    dynamics: DynamicsCfg | None = Field(
+        None, description="every robot's response to commands (a robot's own `dynamics:` overrides it key by key)"
+    )
 
     def robot(self, name: str) -> RobotCfg:
         for r in self.robots:
@@ -697,6 +730,16 @@ class Scenario(_Strict):
         if r.formation is None:
             return self.formation
         return self.formation.model_copy(update={k: getattr(r.formation, k) for k in r.formation.model_fields_set})
+
+    def dynamics_of(self, name: str) -> DynamicsCfg | None:
+        """A robot's response model: the scenario's ``dynamics:`` with the keys its own sets in their place;
+        None (the ideal unicycle) when neither is given."""
+        own = self.robot(name).dynamics
+        if own is None:
+            return self.dynamics
+        if self.dynamics is None:
+            return own
+        return self.dynamics.model_copy(update={k: getattr(own, k) for k in own.model_fields_set})
 
     def safety_of(self, name: str) -> SafetyCfg:
         """A follower's safety section: the scenario's, with the keys its own ``safety:`` sets put in their place."""

@@ -11,6 +11,10 @@ Fixed step ``dt`` [s].  At each instant t_k, leaders first (``formation.order``)
    [t_k, t_k + dt), and every follower's formation record at the same t_k;
 4. each unicycle moves exactly over the step (``model.unicycle_step``).
 
+A robot with a ``dynamics:`` model (``fleet.dynamics``) applies not its command but the model's response
+to it: its pose message and recorded pose carry the applied (v, w), as a rover's telemetry carries the
+measured ones, its formation record the command; it moves with the model's mean (v, w) over the step.
+
 With a ``measurement:`` section (``fleet.measure``) the step in 2 gets instead the pose
 messages as they arrive: noisy, delayed (stamped when they were published), possibly
 dropped, exactly as a follower process gets them, so its failsafes (``stale_pose`` when
@@ -30,7 +34,8 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from fleet import formation, messages, reconfig
-from fleet.build import anchors_in, build_follower, build_leader, initial_poses
+from fleet.build import anchors_in, build_dynamics, build_follower, build_leader, initial_poses
+from fleet.dynamics import Response
 from fleet.follower import FollowerCore, LeaderCore
 from fleet.measure import Measurement
 from fleet.messages import OK, FormationRecord, PoseMsg
@@ -65,6 +70,7 @@ class _Robot:
     lead: _Robot | None = None
     top: _Robot | None = None  # its root (root mode places its slot on the root's pose)
     msg: PoseMsg | None = None  # its pose message at the current instant, with the (v, w) it applies
+    resp: Response | None = None  # its response model (``dynamics:``); None: it applies its command at once
 
 
 @dataclass
@@ -102,6 +108,9 @@ class Simulator:
             cfg = sc.robot(name)
             x, y, th = start[name]
             r = _Robot(name, cfg.leader, x, y, th)
+            dyn = build_dynamics(sc, name)
+            if dyn is not None:
+                r.resp = Response(dyn)
             if cfg.leader is None:
                 r.root = build_leader(sc, name, 0.0, self.dt)
             else:
@@ -198,6 +207,8 @@ class Simulator:
                         r.v, r.w = r.root.step(t, r.msg, nbs)
                     else:
                         r.v, r.w = r.root.step(t)
+                    if r.resp is not None:
+                        r.v, r.w = _command(r.resp, t, r.v, r.w)
                     r.msg = _new(PoseMsg, (t, r.x, r.y, r.theta, r.v, r.w, t))
                     if meas is not None:
                         meas.set_velocity(r.name, r.v, r.w)
@@ -224,11 +235,11 @@ class Simulator:
                 v, w = tick.v, tick.w
                 if tick.state == OK and (v != rec.v_safe or w != rec.w_safe):
                     s.saturated_steps += 1  # the limits changed what they were given
-                r.v, r.w = v, w
+                r.v, r.w = (v, w) if r.resp is None else _command(r.resp, t, v, w)
                 if hear_all or r.name in heard:
-                    r.msg = _new(PoseMsg, (t, r.x, r.y, r.theta, v, w, t))
+                    r.msg = _new(PoseMsg, (t, r.x, r.y, r.theta, r.v, r.w, t))
                 if meas is not None:
-                    meas.set_velocity(r.name, v, w)
+                    meas.set_velocity(r.name, r.v, r.w)
                 err = rec.dist
                 s.final_error, s.final_e_theta = err, rec.e_theta
                 if err > s.max_error:
@@ -251,7 +262,14 @@ class Simulator:
                     end_step(t)
             if k < n:
                 for r in robots:
-                    r.x, r.y, r.theta = unicycle_step(r.x, r.y, r.theta, r.v, r.w, dt)
+                    resp = r.resp
+                    if resp is None:
+                        r.x, r.y, r.theta = unicycle_step(r.x, r.y, r.theta, r.v, r.w, dt)
+                    else:
+                        # the model's mean (v, w) over the step (fleet.dynamics): the heading exact
+                        dist, turn = resp.advance((k + 1) * dt)
+                        r.x, r.y, r.theta = unicycle_step(r.x, r.y, r.theta, dist / dt, turn / dt, dt)
+                        r.v, r.w = resp.v, resp.w
         if progress is not None:
             progress(n, n)
         return res
@@ -269,6 +287,12 @@ class Simulator:
             r.top = by_name[r.core.root]
         self.robots = [by_name[n] for n in formation.order(reconfig.leaders_of(tree))]
         self.tree = tree
+
+
+def _command(resp: Response, t: float, v: float, w: float) -> tuple[float, float]:
+    """The command (v, w) at ``t`` into the robot's response model: the (v, w) it applies just after."""
+    resp.command(t, v, w)
+    return resp.v, resp.w
 
 
 def _emit_change(sink: Sink, c: messages.FormationChange) -> None:

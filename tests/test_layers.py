@@ -14,8 +14,8 @@ PKG = Path(__file__).resolve().parent.parent / "fleet"
 APP = ("fleet.agents", "fleet.cli", "fleet.up", "fleet.rover_emulator")
 # Pure math and logic: every engine runs these; they take time as an argument.
 PURE = (
-    "fleet.batch", "fleet.build", "fleet.chain", "fleet.control", "fleet.follower", "fleet.formation",
-    "fleet.measure", "fleet.messages", "fleet.metric_defs", "fleet.model", "fleet.motion", "fleet.offset",
+    "fleet.batch", "fleet.build", "fleet.chain", "fleet.control", "fleet.dynamics", "fleet.follower",
+    "fleet.formation", "fleet.identify", "fleet.measure", "fleet.messages", "fleet.metric_defs", "fleet.model", "fleet.motion", "fleet.offset",
     "fleet.ops", "fleet.reconfig", "fleet.robot", "fleet.safety", "fleet.schedule", "fleet.sim",
 )  # fmt: skip
 IO = {"zenoh", "socket", "time", "threading", "os", "subprocess", "selectors", "signal", "pathlib", "io",

@@ -1,0 +1,139 @@
+"""A model of a rover's response: what it drives (applied v, w) when it is commanded (v, w).
+
+An ideal unicycle applies its command at once.  A real rover (ArduPilot Rover's speed and
+steering controllers, docs/sitl.md) does not: its response is modelled per channel
+(v [m/s], w [rad/s]) as a chain of three elements,
+
+    u(t) = c(t - dead_time)                     (D1) a delay line (the command path's latency)
+    r' = clip(u - r, +-rate_max) -> r            (D2) a rate limit (a_max [m/s^2], alpha_max [rad/s^2])
+    tau y' = r - y                               (D3) a first-order lag (tau_v, tau_w [s]); y is applied
+
+with c the command held from its instant on (zero-order hold).  ``Response.advance`` integrates
+(D1)-(D3) in closed form between the instants where the delayed input changes, so a step of
+any length is exact and stable (no explicit Euler: a dt larger than tau is fine), and it
+returns the integrals of v and w over the interval, for the pose: the heading is then exact,
+and the position (an arc with the mean v and w) exact to first order in the variation of v
+and w over the step.
+
+Pure: no I/O, no clock; time is whatever the caller says.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class DynamicsParams:
+    """(D1)-(D3)'s parameters; zero / None turn an element off (all off: the ideal unicycle)."""
+
+    tau_v: float = 0.0  # [s] time constant of the speed's lag (D3)
+    tau_w: float = 0.0  # [s] time constant of the turn rate's lag (D3)
+    dead_time: float = 0.0  # [s] delay between a command and the start of its effect (D1)
+    a_max: float | None = None  # [m/s^2] rate limit of the speed target (D2); None: none
+    alpha_max: float | None = None  # [rad/s^2] rate limit of the turn-rate target (D2); None: none
+
+    @property
+    def ideal(self) -> bool:
+        return (
+            self.tau_v == 0.0
+            and self.tau_w == 0.0
+            and self.dead_time == 0.0
+            and self.a_max is None
+            and self.alpha_max is None
+        )
+
+
+def lag_ramp(y0: float, r0: float, s: float, tau: float, h: float) -> tuple[float, float]:
+    """(D3) over ``h`` [s] for a ramp input r(t) = r0 + s t: (y(h), the integral of y over [0, h]).
+
+    y(t) = r(t) - s tau + (y0 - r0 + s tau) exp(-t / tau); tau = 0: y = r."""
+    if h <= 0.0:
+        return y0, 0.0
+    if tau <= 0.0:
+        return r0 + s * h, r0 * h + 0.5 * s * h * h
+    e = math.exp(-h / tau)
+    c = y0 - r0 + s * tau
+    return r0 + s * h - s * tau + c * e, r0 * h + 0.5 * s * h * h - s * tau * h + c * tau * (1.0 - e)
+
+
+def channel_step(
+    y: float, r: float, u: float, tau: float, rate: float | None, h: float
+) -> tuple[float, float, float]:
+    """One channel over ``h`` [s] with the delayed input ``u`` held: (D2) then (D3) in closed form.
+
+    Returns (y, r, the integral of y over the interval)."""
+    if rate is None:
+        y1, area = lag_ramp(y, u, 0.0, tau, h)
+        return y1, u, area
+    du = u - r
+    s = math.copysign(rate, du) if du != 0.0 else 0.0
+    h1 = min(h, abs(du) / rate) if s != 0.0 else 0.0  # the ramp's part of the interval
+    y1, a1 = lag_ramp(y, r, s, tau, h1)
+    r1 = u if h1 < h or abs(du) <= rate * h else r + s * h1
+    y2, a2 = lag_ramp(y1, r1, 0.0, tau, h - h1)
+    return y2, r1, a1 + a2
+
+
+class Response:
+    """(D1)-(D3) for both channels, stepped by the caller's time [s] (any origin, non-decreasing).
+
+    ``command(t, v, w)``: a command given at ``t`` (its effect starts at t + dead_time);
+    ``advance(t1)``: integrate to ``t1``, returning (the integral of v [m], of w [rad]) over it;
+    ``v``, ``w``: the applied velocity now (just after any command that took effect now)."""
+
+    __slots__ = ("p", "queue", "r_v", "r_w", "t", "u_v", "u_w", "v", "w")
+
+    def __init__(self, p: DynamicsParams, t: float = 0.0, v: float = 0.0, w: float = 0.0) -> None:
+        self.p = p
+        self.t = t
+        self.u_v = self.r_v = self.v = v
+        self.u_w = self.r_w = self.w = w
+        self.queue: deque[tuple[float, float, float]] = deque()  # (release instant [s], v, w), in order
+
+    def command(self, t: float, v: float, w: float) -> None:
+        """Command (v, w) from ``t`` on; it reaches the rate limiter at t + dead_time (D1)."""
+        at = t + self.p.dead_time
+        if self.queue and at < self.queue[-1][0]:
+            at = self.queue[-1][0]  # a command never overtakes an earlier one
+        self.queue.append((max(at, self.t), v, w))
+        self._release()
+
+    def _release(self) -> None:
+        """Take the commands due by now as the delayed input; jump what has no dynamics (right limit)."""
+        q, p = self.queue, self.p
+        while q and q[0][0] <= self.t:
+            _, self.u_v, self.u_w = q.popleft()
+            if p.a_max is None:
+                self.r_v = self.u_v
+                if p.tau_v <= 0.0:
+                    self.v = self.u_v
+            if p.alpha_max is None:
+                self.r_w = self.u_w
+                if p.tau_w <= 0.0:
+                    self.w = self.u_w
+
+    def advance(self, t1: float) -> tuple[float, float]:
+        """Integrate (D1)-(D3) from the current instant to ``t1`` [s]: (integral of v [m], of w [rad])."""
+        p, q = self.p, self.queue
+        dist = turn = 0.0
+        while self.t < t1:
+            t_next = min(t1, q[0][0]) if q else t1
+            h = t_next - self.t
+            self.v, self.r_v, a = channel_step(self.v, self.r_v, self.u_v, p.tau_v, p.a_max, h)
+            self.w, self.r_w, b = channel_step(self.w, self.r_w, self.u_w, p.tau_w, p.alpha_max, h)
+            dist += a
+            turn += b
+            self.t = t_next
+            self._release()
+        return dist, turn
+
+    def reset(self, t: float, v: float = 0.0, w: float = 0.0) -> None:
+        """At rest (or at (v, w)) at ``t``, nothing queued: a robot halted for good."""
+        self.__init__(self.p, t, v, w)  # type: ignore[misc]
+
+    def pending(self) -> list[tuple[float, float, float]]:
+        """The commands given but not yet in effect: (release instant [s], v, w)."""
+        return list(self.queue)
