@@ -158,7 +158,68 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Fit the rover response model (fleet.identify) to one robot of a recording."""
+    import json
+
+    import numpy as np
+
+    from fleet import identify
+
+    rec = _read(args.recording)
+    name = args.robot
+    if name not in rec.poses:
+        raise CliError(f"--robot {name}: no poses of {name!r} in {args.recording} (robots: {', '.join(rec.poses)})")
+    p = rec.poses[name]
+    if name in rec.formations:
+        f = rec.formations[name]
+        t_cmd, v_cmd, w_cmd = f["t"], f["v_cmd"], f["w_cmd"]
+        ok = np.array([s == "ok" for s in f["state"]])
+        source = "its formation records (v_cmd, w_cmd)"
+    else:
+        # A root's commands are not recorded: its motion profile from the scenario in the metadata.
+        from fleet.build import build_motion
+        from fleet.scenario import ScenarioError, parse
+
+        text = rec.metadata.get("scenario_yaml")
+        if not text:
+            raise CliError(f"--robot {name}: no formation records and no scenario in the metadata to take commands from")
+        try:
+            sc = parse(text, f"{args.recording}:scenario_yaml")
+            motion = build_motion(sc.robot(name).motion)
+        except (ScenarioError, KeyError) as e:
+            raise CliError(f"--robot {name}: the recording's scenario gives no motion for it ({e})") from None
+        t_cmd = p["t"]
+        vw = np.array([motion.at(float(t)) for t in t_cmd])
+        v_cmd, w_cmd = vw[:, 0], vw[:, 1]
+        ok = np.ones(len(t_cmd), bool)
+        source = "its motion profile in the recorded scenario (a root's commands are not recorded)"
+    use = identify.scored(t_cmd, ok, p["t"])
+    if args.until is not None:
+        use &= p["t"] <= args.until
+    try:
+        fit = identify.fit(t_cmd, v_cmd, w_cmd, p["t"], p["v"], p["w"], use)
+    except ValueError as e:
+        raise CliError(f"{args.recording}: {name}: {e}") from None
+    if args.json:
+        print(json.dumps({"robot": name, "recording": args.recording, "commands": source, **fit.as_dict()}))
+        return 0
+    print(f"{name} in {args.recording}: {fit.v.samples} poses scored (in control), commands from {source}")
+    for line in identify.table(fit):
+        print(line)
+    return 0
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "identify", help="fit a rover response model (dynamics:) to commanded vs measured (v, w) of a recording"
+    )
+    p.add_argument("recording")
+    p.add_argument("--robot", required=True, help="the robot whose response to fit")
+    p.add_argument("--json", action="store_true", help="print the fit as one JSON object")
+    p.add_argument("--until", type=float, default=None, help="score poses up to this run time [s] only")
+    p.set_defaults(func=cmd_identify)
+
     p = sub.add_parser("check", help="validate a scenario and print its formation tree")
     p.add_argument("scenario")
     p.set_defaults(func=cmd_check)

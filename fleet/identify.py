@@ -171,3 +171,21 @@ def fit(
         )
 
     return Fit(float(dead_times[i_dead]), channel(ss_v, rates_v, tot_v, ideal_v), channel(ss_w, rates_w, tot_w, ideal_w))
+
+
+def scored(t_cmd: np.ndarray, ok_cmd: np.ndarray, t_meas: np.ndarray) -> np.ndarray:
+    """Per measurement: was the robot in control (the latest command before it ``ok``, and one exists)?"""
+    i = np.searchsorted(t_cmd, t_meas, side="right") - 1
+    return (i >= 0) & np.asarray(ok_cmd, bool)[np.clip(i, 0, len(t_cmd) - 1)]
+
+
+def table(fit_: Fit) -> list[str]:
+    """The fit as lines of text: the model as a ``dynamics:`` section, then each channel's error."""
+    p = fit_.params()
+    sec = ", ".join(f"{k}: {'null' if x is None else f'{x:.3g}'}" for k, x in p.items())
+    lines = [f"dynamics: {{{sec}}}", "channel  RMS residual      explained   (ideal unicycle: RMS, explained)"]
+    for name, c, unit in (("v", fit_.v, "m/s"), ("w", fit_.w, "rad/s")):
+        lines.append(
+            f"{name:<8} {c.rms:.4f} {unit:<6}    {100 * c.r2:6.1f} %    ({c.rms_ideal:.4f} {unit}, {100 * c.r2_ideal:.1f} %)"
+        )
+    return lines
