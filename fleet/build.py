@@ -51,6 +51,12 @@ def build_dynamics(sc: Scenario, name: str) -> dynamics.DynamicsParams | None:
     return None if p.ideal else p
 
 
+def _response_delay(sc: Scenario, name: str) -> float:
+    """How late [s] robot ``name`` follows its command: its model's dead time and larger lag (0: ideal)."""
+    d = build_dynamics(sc, name)
+    return 0.0 if d is None else d.dead_time + max(d.tau_v, d.tau_w)
+
+
 def top_speed(sc: Scenario) -> float:
     """The fastest any robot of the scenario may drive [m/s]: a follower's v_max (and -v_min), a root's
     largest |v| in its motion; how far a robot not heard from may have gone in a second."""
@@ -83,7 +89,8 @@ def build_safety(sc: Scenario, name: str, period: float) -> safety.SafetyParams 
         gain=cfg.gain,
         a_brake=lim.a_max,
         w_max=lim.w_max,
-        latency=period,
+        # a robot with a response model (dynamics:) reacts its dead time and lag later: the filter brakes earlier
+        latency=period + _response_delay(sc, name),
         stale_after=sc.fleet.stale_after,
         growth_speed=cfg.growth_speed if cfg.growth_speed is not None else top_speed(sc),
         stale_horizon=cfg.stale_horizon,
@@ -100,6 +107,7 @@ def build_follower(sc: Scenario, name: str, start: float, period: float) -> Foll
     ctl = sc.control_of(name)
     fm = sc.formation_of(name)
     a = anchors_in(sc, sc.tree, name)
+    dyn = build_dynamics(sc, name)
     return FollowerCore(
         build_law(ctl),
         build_limits(ctl),
@@ -118,6 +126,7 @@ def build_follower(sc: Scenario, name: str, start: float, period: float) -> Foll
         ancestors=a.ancestors,
         on_lost_reattach=fm.on_leader_lost == "reattach",
         trail=chain.Trail(2.0 * a.offset.at(0.0).l + 1.0) if fm.frame == "path" else None,
+        predictor=dynamics.Predictor(dyn) if dyn is not None and ctl.lag_compensation else None,
     )
 
 

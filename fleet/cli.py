@@ -183,7 +183,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
         text = rec.metadata.get("scenario_yaml")
         if not text:
-            raise CliError(f"--robot {name}: no formation records and no scenario in the metadata to take commands from")
+            raise CliError(
+                f"--robot {name}: no formation records and no scenario in the metadata to take commands from"
+            )
         try:
             sc = parse(text, f"{args.recording}:scenario_yaml")
             motion = build_motion(sc.robot(name).motion)

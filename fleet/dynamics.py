@@ -24,6 +24,8 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+from fleet.model import unicycle_step
+
 
 @dataclass(frozen=True, slots=True)
 class DynamicsParams:
@@ -59,9 +61,7 @@ def lag_ramp(y0: float, r0: float, s: float, tau: float, h: float) -> tuple[floa
     return r0 + s * h - s * tau + c * e, r0 * h + 0.5 * s * h * h - s * tau * h + c * tau * (1.0 - e)
 
 
-def channel_step(
-    y: float, r: float, u: float, tau: float, rate: float | None, h: float
-) -> tuple[float, float, float]:
+def channel_step(y: float, r: float, u: float, tau: float, rate: float | None, h: float) -> tuple[float, float, float]:
     """One channel over ``h`` [s] with the delayed input ``u`` held: (D2) then (D3) in closed form.
 
     Returns (y, r, the integral of y over the interval)."""
@@ -137,3 +137,55 @@ class Response:
     def pending(self) -> list[tuple[float, float, float]]:
         """The commands given but not yet in effect: (release instant [s], v, w)."""
         return list(self.queue)
+
+
+PREDICT_SUBSTEP_S = 0.02  # [s] the prediction's integration step: the arc error is O(substep^2 * v * w')
+
+
+class Predictor:
+    """A follower's model of its own robot, to feed its law the robot's state when its command takes effect.
+
+    ``sent(t, v, w)``: every command the follower gives (the model's input); ``predict(now, x, y, theta, v,
+    w)``: the robot's pose and (v, w) ``horizon`` [s] after ``now``, from its measured pose and velocity at
+    ``now`` and the commands already sent (those still in the delay line, then the last one held).  The
+    model's internal state (the delay line, the rate limiters' targets) is its own replay of the commands
+    (they depend on the commands only); the lag's output is reset to the measured (v, w) at each call, so a
+    model error does not accumulate.  The horizon is the dead time plus the larger lag's time constant:
+    the command given now shows in the motion after the dead time, and a first-order lag delays what follows
+    by about its time constant (docs/sitl.md)."""
+
+    __slots__ = ("horizon", "model", "p")
+
+    def __init__(self, p: DynamicsParams) -> None:
+        self.p = p
+        self.model = Response(p)
+        self.horizon = p.dead_time + max(p.tau_v, p.tau_w)
+
+    def sent(self, t: float, v: float, w: float) -> None:
+        m = self.model
+        if t > m.t:
+            m.advance(t)
+        m.command(t, v, w)
+
+    def predict(
+        self, now: float, x: float, y: float, theta: float, v: float, w: float
+    ) -> tuple[float, float, float, float, float]:
+        """(x, y, theta [m, m, rad; world ENU], v [m/s], w [rad/s]) at ``now + horizon``."""
+        m = self.model
+        if now > m.t:
+            m.advance(now)
+        r = Response(self.p, now, v, w)
+        r.u_v, r.u_w, r.r_v, r.r_w = m.u_v, m.u_w, m.r_v, m.r_w
+        if self.p.a_max is None:
+            r.r_v = r.u_v
+        if self.p.alpha_max is None:
+            r.r_w = r.u_w
+        r.queue.extend(m.queue)
+        t, t_end = now, now + self.horizon
+        while t < t_end - 1e-12:
+            t1 = min(t_end, t + PREDICT_SUBSTEP_S)
+            dist, turn = r.advance(t1)
+            h = t1 - t
+            x, y, theta = unicycle_step(x, y, theta, dist / h, turn / h, h)
+            t = t1
+        return x, y, theta, r.v, r.w

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from fleet import chain, reconfig, safety
+from fleet import chain, dynamics, reconfig, safety
 from fleet.control import ControlLaw, LawOut, Limits
 from fleet.messages import (
     LEADER_LOST,
@@ -86,6 +86,7 @@ def control_step(
     dt: float,
     safe: safety.SafetyParams | None = None,
     neighbours: Sequence[safety.Neighbour] = (),
+    safe_own: tuple[Any, Any, Any] | None = None,
 ) -> Step:
     """Eq. (1), the law, the safety filter, the actuator limits, and the non-finite guard, for floats
     or arrays (``fleet.ops``).
@@ -94,7 +95,8 @@ def control_step(
     in because the batch engine computes them once per robot and step); ``own`` is (x, y, th).
     ``v_prev``, ``w_prev`` the command applied over the last ``dt`` [s], for rate limits and the
     filter's braking.  ``safe`` the filter's parameters (None: off) and ``neighbours`` every other
-    robot the follower knows of (its leader among them).  A non-finite law output (an unbounded
+    robot the follower knows of (its leader among them); ``safe_own`` the pose the filter acts on when
+    the law is given a predicted one in ``own`` (lag compensation; default ``own``).  A non-finite law output (an unbounded
     term) becomes a zero command, never a robot's input.
     """
     xl, yl, sl, cl, thl, vl, wl = leader
@@ -105,7 +107,8 @@ def control_step(
     if safe is not None:
         good = m.isfinite(v_law) & m.isfinite(w_law)  # the filter's arithmetic must not see NaN either
         v_law, w_law = m.where(good, v_law, 0.0), m.where(good, w_law, 0.0)
-        f = safety.apply(m, safe, own[0], own[1], own[2], v_prev, v_law, w_law, dt, list(neighbours))
+        so = own if safe_own is None else safe_own
+        f = safety.apply(m, safe, so[0], so[1], so[2], v_prev, v_law, w_law, dt, list(neighbours))
         v_law, w_law = f.v, f.w
     v, w = limits.apply(v_law, w_law, v_prev, w_prev, dt, m)
     good = m.isfinite(v) & m.isfinite(w)
@@ -190,6 +193,9 @@ class FollowerCore:
     slot_vy_avg: float = 0.0
     # a formation change (``switch``) whose transitions wait for the poses to start from: (own, root) offsets
     pending: tuple[bool, bool] | None = None
+    # lag compensation (control.lag_compensation with the robot's ``dynamics:``): the law acts on the own robot's
+    # state predicted over its model's dead time and lag, and the leader's and the slot's at the same instant
+    predictor: dynamics.Predictor | None = None
 
     def switch(self, a: reconfig.Anchors, own_changed: bool, root_changed: bool) -> None:
         """Take the place ``a`` in a new formation tree (``reconfig.anchors``) from now on: leader, offsets, root,
@@ -290,6 +296,8 @@ class FollowerCore:
         if src is None or own is None:
             self.v_prev = self.w_prev = 0.0
             self.ref_of = None
+            if self.predictor is not None:
+                self.predictor.sent(now, 0.0, 0.0)
             return Tick(0.0, 0.0, state, None)
         leader = src
         if state == OK and self.latency_compensation and (leader.stamp < now or own.stamp < now):
@@ -316,14 +324,30 @@ class FollowerCore:
             source += "+path"
         law = self.law
         sp = self.safe
-        nbs = nearby(sp, now, own_xyt[0], own_xyt[1], neighbours) if sp is not None else []
+        pr = self.predictor
+        now_xy = None  # the poses at ``now`` when the law acts on predicted ones (for the record, the reference)
+        off_now = off
+        if pr is not None and state == OK and tr is None:
+            # The command given now takes effect over the dead time and the lag: act on the state then (the own
+            # robot by its model and the commands already sent, the leader along its arc, the slot at t + h).
+            now_xy = (xl, yl, thl, own_xyt)
+            h = pr.horizon
+            px, py, pth, _, _ = pr.predict(now, own_xyt[0], own_xyt[1], own_xyt[2], own.v, own.w)
+            own_xyt = (px, py, pth)
+            xl, yl, thl = unicycle_step(xl, yl, thl, leader.v, leader.w, h)
+            off = off_p.at(t + h)
+        # the safety filter acts on the robot as it is now (the barrier is about the present gap)
+        sxy = None if now_xy is None else now_xy[3]
+        nbs = nearby(sp, now, *(sxy or own_xyt)[:2], neighbours) if sp is not None else []
         st = control_step(
             ScalarOps, law, self.limits, off,
             (xl, yl, math.sin(thl), math.cos(thl), thl, leader.v, leader.w), own_xyt,
-            self.v_prev, self.w_prev, dt, sp, nbs,
+            self.v_prev, self.w_prev, dt, sp, nbs, safe_own=sxy,
         )  # fmt: skip
         v, w = (st.v, st.w) if state == OK else (0.0, 0.0)  # a failsafe stop ignores rate limits
         self.v_prev, self.w_prev = v, w
+        if pr is not None:
+            pr.sent(now, v, w)
         o = st.law
         f = st.safe
         note = law.flag_note if o.flag else ""
@@ -349,7 +373,13 @@ class FollowerCore:
             self.slot_vy_avg += a * (s * o.f1 + c * o.f2 - self.slot_vy_avg)
             if math.hypot(self.slot_vx_avg, self.slot_vy_avg) > v_max * (1.0 + 1e-9) + 1e-12:
                 note = _join(note, safety.SLOT_UNREACHABLE)  # the slot moves faster than the robot may drive
-        if truth is None or source != "pose" or flag or tr is not None:  # the truth is the leader's pose: only then
+        if now_xy is not None:
+            xl, yl, thl, cur = now_xy  # the record and the reference are of now, not of the predicted instant
+            off = off_now
+        if now_xy is not None and (truth is None or source != "pose" or flag):
+            lx, ly, eth = relative_coordinates(xl, yl, thl, cur[0], cur[1], cur[2])
+            ex, ey = off.lx_d - lx, off.ly_d - ly
+        elif truth is None or source != "pose" or flag or tr is not None:  # the truth is the leader's pose: only then
             lx, ly, eth, ex, ey = st.lx, st.ly, st.e_theta, o.ex, o.ey
         else:
             lt, ot = truth

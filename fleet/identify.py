@@ -130,7 +130,7 @@ def fit(
     if len(t_cmd) < 2 or len(t_meas) < 2:
         raise ValueError("too few commands or measurements to fit a model")
     t0 = float(t_cmd[0])
-    n = int(math.floor((float(t_cmd[-1]) - t0) / dt)) + 1
+    n = math.floor((float(t_cmd[-1]) - t0) / dt) + 1
     idx = np.round((t_meas - t0) / dt).astype(np.int64)
     ok = (idx >= 0) & (idx < n) & np.isfinite(v_meas) & np.isfinite(w_meas)
     if use is not None:
@@ -170,7 +170,9 @@ def fit(
             samples=m,
         )
 
-    return Fit(float(dead_times[i_dead]), channel(ss_v, rates_v, tot_v, ideal_v), channel(ss_w, rates_w, tot_w, ideal_w))
+    return Fit(
+        float(dead_times[i_dead]), channel(ss_v, rates_v, tot_v, ideal_v), channel(ss_w, rates_w, tot_w, ideal_w)
+    )
 
 
 def scored(t_cmd: np.ndarray, ok_cmd: np.ndarray, t_meas: np.ndarray) -> np.ndarray:
