@@ -43,10 +43,18 @@ mavlink:
 # Law: virtual_tracking (Kanayama on the slot) converges to the slot here; the paper's law
 # (li_xiao, constant beta) leaves a steady lateral offset of about 1 m in this echelon
 # (`fleet sim` shows both; docs/laws.md explains why).
+#
+# rover-skid's response, identified from a SITL recording of this file (`fleet identify`, docs/sitl.md "A model
+# of the rover's response"): fleet sim and emulated rovers apply it, and each follower feeds its law its own
+# pose predicted over it (control.lag_compensation, on by default with dynamics:).
+dynamics: {tau_v: 0.16, tau_w: 0.0, dead_time: 0.04, a_max: 1.0, alpha_max: 2.0}
 control:
   law: virtual_tracking
-  virtual_tracking: {kx: 2.0, ky: 10.0, kth: 6.0}
-  limits: {v_max: 1.5, w_max: 1.0, a_max: 1.0}
+  # Gains for the rover's response: ky = 4, kth = 3.6 put Kanayama's lateral error dynamics at a natural
+  # frequency v sqrt(ky) = 1.0-1.4 rad/s at the slots' 0.5-0.7 m/s, damping kth / (2 sqrt(ky)) = 0.9, below
+  # 1 / (tau + dead_time) = 5 rad/s; alpha_max holds the turn command to the rover's 2 rad/s^2 (ATC_STR_ACC_MAX).
+  virtual_tracking: {kx: 2.0, ky: 4.0, kth: 3.6}
+  limits: {v_max: 1.5, w_max: 1.0, a_max: 1.0, alpha_max: 2.0}
 robots:
   - name: leader
     initial: {x: 0.0, y: 0.0, theta: 0.0}

@@ -41,6 +41,7 @@ FILE_TIERS = {
     "test_control.py": "unit",
     "test_convergence.py": "unit",
     "test_display.py": "unit",
+    "test_dynamics.py": "unit",  # the CLI's main() in-process
     "test_follower_logic.py": "unit",  # agents' runtime on a fake Zenoh session
     "test_foxglove.py": "unit",
     "test_geo.py": "unit",
