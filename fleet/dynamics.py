@@ -48,6 +48,32 @@ class DynamicsParams:
         )
 
 
+def spec(p: DynamicsParams) -> str:
+    """``p`` as the emulator's ``--dynamics`` value: ``tau_v=0.16,tau_w=0,dead_time=0.04,a_max=1,alpha_max=2``
+    (a rate limit that is off is left out)."""
+    parts = [f"tau_v={p.tau_v:g}", f"tau_w={p.tau_w:g}", f"dead_time={p.dead_time:g}"]
+    parts += [f"{k}={x:g}" for k, x in (("a_max", p.a_max), ("alpha_max", p.alpha_max)) if x is not None]
+    return ",".join(parts)
+
+
+def parse_spec(text: str) -> dict[str, float]:
+    """``spec``'s text back to its fields (unchecked numbers; the caller validates them): KEY=VALUE,..."""
+    out: dict[str, float] = {}
+    for part in text.split(","):
+        key, sep, val = part.partition("=")
+        key = key.strip()
+        if not sep or key not in DynamicsParams.__dataclass_fields__:
+            fields = ", ".join(DynamicsParams.__dataclass_fields__)
+            raise ValueError(f"want KEY=VALUE,... with KEY one of {fields}; got {part!r}")
+        if key in out:
+            raise ValueError(f"{key} given twice")
+        try:
+            out[key] = float(val)
+        except ValueError:
+            raise ValueError(f"{key}: {val!r} is not a number") from None
+    return out
+
+
 def lag_ramp(y0: float, r0: float, s: float, tau: float, h: float) -> tuple[float, float]:
     """(D3) over ``h`` [s] for a ramp input r(t) = r0 + s t: (y(h), the integral of y over [0, h]).
 

@@ -27,8 +27,11 @@ returns.  It reproduces what a bridge relies on, following ArduPilot's source
 - GLOBAL_POSITION_INT, ATTITUDE, LOCAL_POSITION_NED at the requested intervals,
   per channel (ArduPilot keeps stream rates per link).
 
-Not modelled: acceleration and steering dynamics (commands take effect at once),
-missions, parameters protocol, MAVLink routing between links, failsafes other than
+- With ``dynamics`` (the agent's ``--dynamics``), the response of a real rover's speed and steering
+  controllers to its targets: ``fleet.dynamics`` (a dead time, rate limits, first-order lags), the model
+  `fleet sim` applies, identified from SITL (docs/sitl.md); without it, targets take effect at once.
+
+Not modelled: missions, parameters protocol, MAVLink routing between links, failsafes other than
 the GUIDED timeout, wind, sensor noise.
 """
 
@@ -39,6 +42,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fleet import geo, mavproto
+from fleet.dynamics import DynamicsParams, Response
 from fleet.mavproto import GUIDED, HOLD, MANUAL, GuidedTarget, Ignored, mavlink
 from fleet.model import unicycle_step
 
@@ -116,8 +120,11 @@ class RoverModel:
         initial_yaw_ned_rad: float = 0.0,
         ackermann: bool = False,
         message_interval: bool = True,
+        dynamics: DynamicsParams | None = None,
     ) -> None:
         self.home = home
+        # the rover's response to its targets (fleet.dynamics: dead time, rate limits, lags); None: at once
+        self.response = None if dynamics is None or dynamics.ideal else Response(dynamics)
         self.message_interval = message_interval
         self.ackermann = ackermann
         self.sysid = sysid
@@ -182,7 +189,15 @@ class RoverModel:
             # A steered rover turns on an arc of radius >= TURN_RADIUS: |yaw rate| <= |v| / R.
             r = abs(speed) / max(self.params.TURN_RADIUS, 1e-6)
             rate = max(-r, min(r, rate))
-        self.speed_m_s, self.yaw_rate_ned = speed, rate
+        resp = self.response
+        if resp is not None and dt > 0.0:
+            # The target, held over the step, through the response model; the mean (v, w) over the step moves it.
+            resp.command(self.t - dt, speed, rate)
+            dist, turn = resp.advance(self.t)
+            speed, rate = dist / dt, turn / dt
+            self.speed_m_s, self.yaw_rate_ned = resp.v, resp.w
+        else:
+            self.speed_m_s, self.yaw_rate_ned = speed, rate
         # Integrate in ENU with the shared exact-arc unicycle step, converting at the boundary.
         theta = geo.yaw_ned_to_theta_enu(self.yaw_ned)
         p = unicycle_step(self.east_m, self.north_m, theta, speed, geo.yaw_rate_ned_to_enu(rate), dt)

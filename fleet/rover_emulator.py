@@ -32,8 +32,10 @@ from typing import Any, Literal, TextIO
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fleet import geo, mavproto
+from fleet.dynamics import DynamicsParams, parse_spec
 from fleet.mavemu import Outgoing, RoverModel, RoverParams
 from fleet.mavproto import mavlink
+from fleet.scenario import DynamicsCfg
 
 log = logging.getLogger("mavlink_rover_emulator")
 
@@ -240,6 +242,7 @@ class EmulatorCfg(BaseModel):
     signing_key_file: str | None = Field(None, description="MAVLink 2 signing key file (64 hex digits or a passphrase)")
     signing_key_env: str | None = Field(None, description="environment variable holding the signing key")
     record: str | None = Field(None, description="JSON-lines file of received messages")
+    dynamics: DynamicsCfg | None = Field(None, description="the rover's response model (fleet.dynamics); None: ideal")
 
 
 def main(cfg: EmulatorCfg) -> int:
@@ -253,6 +256,9 @@ def main(cfg: EmulatorCfg) -> int:
         ekf_delay_s=cfg.ekf_delay_s,
         initial_yaw_ned_rad=math.radians(cfg.heading_deg),
         ackermann=cfg.frame == "ackermann",
+        dynamics=None
+        if (d := cfg.dynamics) is None
+        else DynamicsParams(d.tau_v, d.tau_w, d.dead_time, d.a_max, d.alpha_max),
     )
     key = mavproto.load_signing_key(cfg.signing_key_file, cfg.signing_key_env)
     with contextlib.ExitStack() as stack:
@@ -291,6 +297,12 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
     ap.add_argument("--signing-key-file", help="MAVLink 2 signing key (64 hex digits or a passphrase)")
     ap.add_argument("--signing-key-env", default=None, help="environment variable holding the signing key")
     ap.add_argument("--record", help="write received messages as JSON lines to this file")
+    ap.add_argument(
+        "--dynamics",
+        default=None,
+        metavar="tau_v=S,tau_w=S,dead_time=S,a_max=M/S2,alpha_max=RAD/S2",
+        help="the rover's response to its targets (a scenario's dynamics:, docs/sitl.md); default: at once",
+    )
     # "--home -35.36,149.16" would read as an option (argparse takes only plain negative numbers as values).
     args = list(sys.argv[1:] if argv is None else argv)
     for i in range(len(args) - 1):
@@ -298,6 +310,14 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
             args[i : i + 2] = [f"--home={args[i + 1]}", ""]
     a = ap.parse_args([x for x in args if x != ""])
     try:
+        dyn = None
+        if a.dynamics is not None:
+            try:
+                dyn = DynamicsCfg(**parse_spec(a.dynamics))
+            except ValueError as e:  # pydantic's ValidationError too: one line either way
+                msg = e.errors()[0] if isinstance(e, ValidationError) else None
+                why = f"{'.'.join(str(x) for x in msg['loc'])}: {msg['msg']}" if msg else str(e)
+                ap.error(f"--dynamics {a.dynamics!r}: {why}")
         home = [float(p) for p in a.home.split(",")]
         if len(home) == 2:
             home.append(0.0)
@@ -316,6 +336,7 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
             signing_key_file=a.signing_key_file,
             signing_key_env=a.signing_key_env,
             record=a.record,
+            dynamics=dyn,
         )
     except ValidationError as e:
         err = e.errors()[0]

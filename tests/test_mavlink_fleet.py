@@ -27,7 +27,7 @@ import pytest
 import yaml
 from fleetcheck import FLEET, REPO, dist_from_poses, kill_tree, spawn, tail_from_poses, wait_file
 
-from fleet import build, geo, record, scenario, transport
+from fleet import build, dynamics, geo, record, scenario, transport
 from fleet.mavproto import GUIDED, HOLD, MANUAL, mavlink
 
 pytestmark = pytest.mark.slow  # the module's fleet up run takes ~25 s
@@ -37,12 +37,15 @@ KILL_AT_S = 9.0  # f1's controller dies here (s after the run's start)
 UP_SLACK_S = 60.0
 
 
-def _emulator(port: int, home: geo.Geodetic, heading_deg: float, sysid: int, log: Path) -> subprocess.Popen:
+def _emulator(
+    port: int, home: geo.Geodetic, heading_deg: float, sysid: int, log: Path, dyn: str | None = None
+) -> subprocess.Popen:
     p = subprocess.Popen(
         [
             *FLEET,
             *("agent", "mavlink-rover-emulator", "--port", str(port), "--ekf-delay", "1", "--sysid", str(sysid)),
             *(f"--home={home.lat_deg:.8f},{home.lon_deg:.8f},{home.alt_m:g}", "--heading", f"{heading_deg:.4f}"),
+            *(("--dynamics", dyn) if dyn else ()),  # the rover's response, as the scenario's dynamics: says
         ],
         cwd=REPO,
         stdout=subprocess.PIPE,
@@ -118,7 +121,9 @@ def run(tmp_path_factory):
             r["mavlink"]["url"] = f"tcp:127.0.0.1:{ports[r['name']]}"
             home = geo.enu_to_geodetic(geo.ENU(x, y, 0.0), origin)  # the rover's home is the scenario's start
             heading = math.degrees(geo.theta_enu_to_yaw_ned(th))
-            emus.append(_emulator(ports[r["name"]], home, heading, i + 1, tmp / f"emu_{r['name']}.log"))
+            dyn = build.build_dynamics(sc0, r["name"])
+            spec = None if dyn is None else dynamics.spec(dyn)
+            emus.append(_emulator(ports[r["name"]], home, heading, i + 1, tmp / f"emu_{r['name']}.log", spec))
         scn = tmp / "sitl_rovers3_emulated.yaml"
         scn.write_text(yaml.safe_dump(d, sort_keys=False))
         res["scenario"] = scn
@@ -197,7 +202,13 @@ def test_bridge_stops_its_rover_when_its_follower_dies(run):
     t_kill = run["t_kill_wall"] - int(up.metadata["start_ns"]) * 1e-9
     sc = scenario.load(run["scenario"])
     pz = up.poses["f1"]
-    after = pz["t"] > t_kill + sc.fleet.cmd_timeout + 0.5
+    # a rover with a response model (dynamics:) stops as it can: from v_max at its a_max, w_max at its alpha_max
+    dyn, lim = build.build_dynamics(sc, "f1"), sc.control_of("f1").limits
+    stop_s = 0.0
+    if dyn is not None:
+        ramps = [(x / r if r else 0.0) for x, r in ((lim.v_max or 0.0, dyn.a_max), (lim.w_max or 0.0, dyn.alpha_max))]
+        stop_s = dyn.dead_time + max(ramps) + 5.0 * max(dyn.tau_v, dyn.tau_w)
+    after = pz["t"] > t_kill + sc.fleet.cmd_timeout + 0.5 + stop_s
     assert after.sum() > 20  # poses kept coming from the stopped rover
     assert np.abs(pz["v"][after]).max() < 0.01 and np.abs(pz["w"][after]).max() < 0.01
     assert np.ptp(pz["x"][after]) < 0.02 and np.ptp(pz["y"][after]) < 0.02  # it did not move

@@ -23,8 +23,9 @@ import sys
 
 from fleet import messages
 from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli
-from fleet.build import initial_poses
+from fleet.build import build_dynamics, initial_poses
 from fleet.clock import ns
+from fleet.dynamics import Response
 from fleet.robot import SimRobotCore
 
 
@@ -65,9 +66,11 @@ def main(cfg: AgentConfig) -> int:
         start = rt.wait_start()
         if start is None:
             return 0
+        dyn = build_dynamics(sc, name)  # its response model (fleet.dynamics), as in fleet sim
         core = robot = SimRobotCore(
-            x0, y0, th0, t=start, cmd_timeout=fc.cmd_timeout, v_max=lim.v_max, v_min=lim.v_min, w_max=lim.w_max
-        )
+            x0, y0, th0, t=start, cmd_timeout=fc.cmd_timeout, v_max=lim.v_max, v_min=lim.v_min, w_max=lim.w_max,
+            response=None if dyn is None else Response(dyn, start),
+        )  # fmt: skip
 
         def final_pose() -> None:  # the robot at rest, for its followers and the recording
             now = clock.now()
