@@ -259,3 +259,94 @@ def test_the_law_with_the_rover_model_holds_the_slots_on_the_s_curve():
         err, sat = _slot(rec, name, 1.0)
         assert err <= 0.3 and sat < 0.2, name
     assert report.metrics(rec)  # a recording the report reads
+
+
+# --------------------------------------------------------------------------- the emulator and sim_robot
+
+
+def _guided_rover(dyn: DynamicsParams | None):
+    from mav_helpers import HOME
+
+    from fleet.mavemu import RoverModel
+    from fleet.mavproto import GUIDED, mavlink
+
+    m = RoverModel(HOME, ekf_delay_s=1.0, dynamics=dyn)
+    m.step(1.0)
+
+    def cmd(command: int, *params: float) -> None:
+        msg = mavlink.MAVLink_command_long_message(m.sysid, 1, command, 0, *params, *([0.0] * (7 - len(params))))
+        msg._header = mavlink.MAVLink_header(msg.id, srcSystem=42, srcComponent=191)
+        m.handle(msg)
+
+    cmd(mavlink.MAV_CMD_DO_SET_MODE, 1, GUIDED)
+    cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert m.armed and m.mode == GUIDED
+
+    def velocity(v: float, yaw_rate_ned: float) -> None:
+        msg = mavlink.MAVLink_set_position_target_local_ned_message(
+            0, m.sysid, 1, mavlink.MAV_FRAME_BODY_NED, 0x05C7, 0, 0, 0, v, 0, 0, 0, 0, 0, 0, yaw_rate_ned
+        )
+        msg._header = mavlink.MAVLink_header(msg.id, srcSystem=42, srcComponent=191)
+        m.handle(msg)
+
+    return m, velocity
+
+
+def test_the_emulated_rover_follows_its_targets_through_the_model():
+    p = DynamicsParams(tau_v=0.2, dead_time=0.1, a_max=1.0, alpha_max=2.0)
+    m, velocity = _guided_rover(p)
+    ref = Response(p)
+    velocity(1.0, 0.5)
+    north = 0.0
+    for k in range(100):  # 1 s in 10 ms steps; the reference model gets the same held target
+        ref.command(k * 0.01, 1.0, 0.5)
+        dist, _ = ref.advance((k + 1) * 0.01)
+        m.step(0.01)
+        north += dist  # the path's length
+        if k == 5:
+            assert m.speed_m_s == 0.0 and m.yaw_rate_ned == 0.0  # inside the dead time
+    assert m.speed_m_s == pytest.approx(ref.v, abs=1e-12) and m.yaw_rate_ned == pytest.approx(ref.w, abs=1e-12)
+    assert 0.0 < m.speed_m_s < 0.9  # ramping at 1 m/s^2 after 0.1 s, behind a 0.2 s lag
+    chord = math.hypot(m.north_m, m.east_m)  # the turn bends the path: its chord is a little shorter
+    assert 0.99 * north < chord <= north
+
+
+def test_the_ideal_emulated_rover_is_unchanged_by_an_all_off_model():
+    a, va = _guided_rover(None)
+    b, vb = _guided_rover(DynamicsParams())
+    va(1.0, 0.3)
+    vb(1.0, 0.3)
+    for _ in range(50):
+        a.step(0.02)
+        b.step(0.02)
+    assert (a.north_m, a.east_m, a.yaw_ned, a.speed_m_s) == (b.north_m, b.east_m, b.yaw_ned, b.speed_m_s)
+
+
+def test_the_emulators_dynamics_flag_is_checked_like_a_scenario(capsys):
+    from fleet.dynamics import spec
+    from fleet.rover_emulator import _parse
+
+    p = DynamicsParams(tau_v=0.16, dead_time=0.04, a_max=1.0, alpha_max=2.0)
+    cfg = _parse(["--dynamics", spec(p)])
+    assert cfg.dynamics == DynamicsCfg(tau_v=0.16, dead_time=0.04, a_max=1.0, alpha_max=2.0)
+    for bad in ("tau_v=-1", "lag=0.1", "tau_v", "tau_v=x", "tau_v=0.1,tau_v=0.2"):
+        with pytest.raises(SystemExit) as e:
+            _parse(["--dynamics", bad])
+        assert e.value.code == 2
+        assert "--dynamics" in capsys.readouterr().err
+
+
+def test_sim_robot_applies_its_model_and_stops_through_it():
+    from fleet.robot import SimRobotCore
+
+    p = DynamicsParams(dead_time=0.1, a_max=2.0)
+    r = SimRobotCore(0.0, 0.0, 0.0, t=100.0, cmd_timeout=0.5, response=Response(p, 100.0))
+    r.command(100.0, 1.0, 0.0)
+    assert r.v == 0.0
+    r.advance(100.6)  # 0.1 s dead, 0.5 s ramp to 1 m/s: 0.25 m; timeout at 100.5 s: ramps down after 100.6
+    assert r.x == pytest.approx(0.25, abs=1e-9)
+    assert r.timed_out == 1 and r.cmd == (0.0, 0.0)
+    r.advance(102.0)
+    assert r.v == 0.0 and r.x == pytest.approx(0.25 + 0.25, abs=1e-9)  # 0.5 s down from 1 m/s: 0.25 m
+    r.halt(102.0)
+    assert (r.v, r.w) == (0.0, 0.0) and r.halted
