@@ -350,3 +350,11 @@ def test_sim_robot_applies_its_model_and_stops_through_it():
     assert r.v == 0.0 and r.x == pytest.approx(0.25 + 0.25, abs=1e-9)  # 0.5 s down from 1 m/s: 0.25 m
     r.halt(102.0)
     assert (r.v, r.w) == (0.0, 0.0) and r.halted
+
+
+def test_fleet_sweep_refuses_a_rover_model_in_one_line(capsys, tmp_path):
+    rc = cli.main(
+        ["sweep", str(ROOT / "configs" / "sitl_rovers3.yaml"), "--samples", "2", "--out", str(tmp_path / "s")]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and "dynamics" in err and "fleet sim" in err and len(err.strip().splitlines()) == 1
