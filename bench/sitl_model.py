@@ -33,6 +33,29 @@ SETTLE_S = 10.0  # the max error is taken after the start (the homes are off the
 SITL_GAINS = {"kx": 2.0, "ky": 10.0, "kth": 6.0}
 
 
+# What the followers see of the poses on SITL, in fleet sim's terms (measurement:): position noise 3 mm (between the
+# 1e-7 deg lat/lon quantisation's 3 mm and the 5-6 mm the recording's poses show with their stamps' jitter), heading
+# 0.1 mrad (the leader's straight runs show 0.06).
+POSE_NOISE = scenario.MeasurementCfg(pos_std=0.003, theta_std=0.0001, seed=1)
+
+
+def pose_noise(rec: record.Recording) -> dict[str, float]:
+    """The leader's pose noise [m, rad] from second differences (white noise: their std is sqrt(6) sigma; the
+    smooth motion's share at 25 Hz is far below), robust (MAD), after the start; and the stamps' jitter [s]."""
+    p = rec.poses["leader"]
+    a = p["t"][2:] > 5.0
+
+    def sigma(x: np.ndarray) -> float:
+        d2 = (x[2:] - 2.0 * x[1:-1] + x[:-2])[a]
+        return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+
+    return {
+        "pos": float(np.hypot(sigma(p["x"]), sigma(p["y"])) / np.sqrt(2.0)),
+        "theta": sigma(np.unwrap(p["theta"])),
+        "dt": float(np.std(np.diff(p["t"]))),
+    }
+
+
 def figures(rec: record.Recording, name: str, w_max: float) -> dict[str, float]:
     f = rec.formations[name]
     t, d = f["t"], f["dist"]
@@ -86,15 +109,25 @@ def part1(path: Path) -> None:
     assert dyn is not None
     base = sc.model_copy(update={"step": STEP_S})
     ideal = simulate(base.model_copy(update={"dynamics": None}))
-    model = simulate(with_control(base.model_copy(update={"dynamics": dyn}), lag_compensation=False))
+    with_model = with_control(base.model_copy(update={"dynamics": dyn}), lag_compensation=False)
+    model = simulate(with_model)
+    noisy = simulate(with_model.model_copy(update={"measurement": POSE_NOISE}))
     keys = ("rms", "tail", "w_sat", "limited", "w_std", "w_std_tail")
     w_max = sc.control.limits.w_max or 1.0
     print(f"Part 1: the SITL run's scenario ({path.name}) in fleet sim at {STEP_S:g} s; model {dyn.model_dump()}")
-    for label, r in (
+    n = pose_noise(rec)
+    print(
+        f"pose noise in the recording (the leader's, second differences, after 5 s): position {n['pos'] * 1e3:.1f} mm "
+        f"(with the stamps' {n['dt'] * 1e3:.1f} ms jitter), heading {n['theta'] * 1e3:.2f} mrad; the noisy row: "
+        f"pos_std {POSE_NOISE.pos_std * 1e3:g} mm, theta_std {POSE_NOISE.theta_std * 1e3:g} mrad"
+    )
+    rows = (
         ("SITL (recorded)", rec),
         ("fleet sim, ideal unicycles", ideal),
         ("fleet sim, identified model", model),
-    ):
+        ("fleet sim, identified model + pose noise", noisy),
+    )
+    for label, r in rows:
         print(row(label, {n: figures(r, n, w_max) for n in ("f1", "f2")}, keys))
 
 
@@ -113,6 +146,7 @@ def part2() -> None:
             ("model, SITL gains, compensation", with_control(sitl, lag_compensation=True)),
             (f"model, gains ky {g.ky:g} kth {g.kth:g}, no compensation", with_control(sc, lag_compensation=False)),
             (f"model, gains ky {g.ky:g} kth {g.kth:g}, compensation", with_control(sc, lag_compensation=True)),
+            ("the same + pose noise", sc.model_copy(update={"measurement": POSE_NOISE})),
         ]
         for label, s in rows:
             r = simulate(s)
