@@ -44,6 +44,12 @@ def cmd_check(args: argparse.Namespace) -> int:
             labels[r.name] = f"(l^d {o.l:g} m, phi^d {o.phi:.4g} rad{rate}; {law})"
         if sc.backend_of(r.name) == "mavlink":
             labels[r.name] += f" [rover {sc.mavlink_of(r.name).url}]"
+        d = sc.dynamics_of(r.name)
+        if d is not None:
+            labels[r.name] += (
+                f" [response: dead time {d.dead_time:g} s, tau_v {d.tau_v:g} s, tau_w {d.tau_w:g} s, "
+                f"a_max {d.a_max if d.a_max is not None else '-'}, alpha_max {d.alpha_max if d.alpha_max is not None else '-'}]"
+            )
     print(
         f"{args.scenario}: valid scenario {sc.name!r}: {len(sc.robots)} robots, step {sc.step:g} s, duration {sc.duration:g} s"
     )

@@ -13,6 +13,11 @@ follower process does at a control instant ``now`` [s since the epoch]:
    robot would otherwise keep driving on the law's feed-forward speed beta.
 2. latency compensation (switchable): both poses are moved forward to ``now``
    along their unicycle arcs from their stamp with their v and w.
+2b. lag compensation (``predictor``: the follower's own robot has ``dynamics:`` and ``control.lag_compensation``
+   is on): its own pose is predicted over its model's dead time and lag from its measured pose and velocity
+   and the commands it has already sent (``dynamics.Predictor``), its leader's moved along its arc by the same
+   horizon h, and the law is given those and the offset at t + h; the record keeps the errors at ``now``
+   (the law's V, beta, f1, f2 are at t + h), and the safety filter acts on the present pose.
 3. ``control_step``: eq. (1) relative coordinates, the desired offset (3)-(5) at ``t = now - start``,
    the law with the leader's *measured* (v, w) from its pose message (a leader may
    itself be a follower), then actuator limits; a non-finite command becomes zero.
