@@ -215,18 +215,24 @@ def test_identify_recovers_a_known_model_from_a_fleet_sim_recording():
     assert fit.v.r2 > 0.99 and fit.w.r2 > 0.99
 
 
-@pytest.mark.parametrize("robot", ["f1", "f2"])
-def test_identify_fits_the_sitl_recording_and_reports_its_residual(robot, capsys):
-    assert cli.main(["identify", str(SITL), "--robot", robot, "--json"]) == 0
+def test_identify_fits_the_sitl_recording_and_reports_its_residual(capsys):
+    """Both followers of the committed SITL extract: a finite residual, most of the variance explained, better
+    than the ideal unicycle; f2 through the CLI (--json), f1 through the same functions."""
     import json
 
+    assert cli.main(["identify", str(SITL), "--robot", "f2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    for ch in ("v", "w"):
-        c = out[ch]
-        assert math.isfinite(c["rms"]) and c["rms"] > 0.0
-        assert c["r2"] > 0.9  # most of the measured variance
-        assert c["r2"] > c["r2_ideal"] and c["rms"] < c["rms_ideal"]  # better than "it does what it is told"
-    assert 0.0 <= out["dynamics"]["dead_time"] <= 0.6
+    rec = record.read(SITL)
+    f, p = rec.formations["f1"], rec.poses["f1"]
+    use = identify.scored(f["t"], np.array([s == "ok" for s in f["state"]]), p["t"])
+    f1 = identify.fit(f["t"], f["v_cmd"], f["w_cmd"], p["t"], p["v"], p["w"], use).as_dict()
+    for fit in (out, f1):
+        for ch in ("v", "w"):
+            c = fit[ch]
+            assert math.isfinite(c["rms"]) and c["rms"] > 0.0
+            assert c["r2"] > 0.9  # most of the measured variance
+            assert c["r2"] > c["r2_ideal"] and c["rms"] < c["rms_ideal"]  # better than "it does what it is told"
+        assert 0.0 <= fit["dynamics"]["dead_time"] <= 0.6
 
 
 def test_identify_names_a_robot_that_is_not_recorded(capsys):
@@ -358,3 +364,15 @@ def test_fleet_sweep_refuses_a_rover_model_in_one_line(capsys, tmp_path):
     )
     err = capsys.readouterr().err
     assert rc == 2 and "dynamics" in err and "fleet sim" in err and len(err.strip().splitlines()) == 1
+
+
+def test_identify_prints_the_model_as_a_dynamics_line_and_each_channels_error():
+    fit = identify.Fit(
+        0.04,
+        identify.ChannelFit(0.16, 1.0, 0.03, 0.99, 0.11, 0.88, 100),
+        identify.ChannelFit(0.0, None, 0.06, 0.98, 0.49, -0.37, 100),
+    )
+    lines = identify.table(fit)
+    assert lines[0] == "dynamics: {tau_v: 0.16, tau_w: 0, dead_time: 0.04, a_max: 1, alpha_max: null}"
+    assert lines[2].split()[:4] == ["v", "0.0300", "m/s", "99.0"] and "(0.1100 m/s, 88.0 %)" in lines[2]
+    assert lines[3].split()[:4] == ["w", "0.0600", "rad/s", "98.0"] and "(0.4900 rad/s, -37.0 %)" in lines[3]
