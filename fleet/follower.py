@@ -343,7 +343,8 @@ class FollowerCore:
             off = off_p.at(t + h)
         # the safety filter acts on the robot as it is now (the barrier is about the present gap)
         sxy = None if now_xy is None else now_xy[3]
-        nbs = nearby(sp, now, *(sxy or own_xyt)[:2], neighbours) if sp is not None else []
+        so = own_xyt if sxy is None else sxy
+        nbs = nearby(sp, now, so[0], so[1], neighbours) if sp is not None else []
         st = control_step(
             ScalarOps, law, self.limits, off,
             (xl, yl, math.sin(thl), math.cos(thl), thl, leader.v, leader.w), own_xyt,
