@@ -7,8 +7,8 @@ side with the recording: per follower the slot error (RMS, tail mean), the turn 
 (share of control records), the share of records whose command the limits changed, and the turn
 command's std (whole run and tail).
 
-Part 2 (Build 3): configs/sitl_circle2ms.yaml (5 m circle at 2 m/s) and configs/sitl_rovers3.yaml (the
-S-curve) in `fleet sim` with the model, with the SITL run's gains (kx 2, ky 10, kth 6, no turn-acceleration
+Part 2 (Build 3): configs/sitl_circle2ms.yaml (5 m circle at 2 m/s), configs/sitl_circle1ms.yaml (at 1 m/s)
+and configs/sitl_rovers3.yaml (the S-curve) in `fleet sim` with the model, with the SITL run's gains (kx 2, ky 10, kth 6, no turn-acceleration
 limit) and with each file's own (chosen for the rover's response), each without and with lag compensation.
 The goal: mean slot error <= 0.3 m and the turn command at its limit < 20 % of the time.
 
@@ -133,7 +133,7 @@ def part1(path: Path) -> None:
 
 def part2() -> None:
     keys = ("mean", "rms", "max", "tail", "w_sat", "w_std")
-    for cfg in ("sitl_circle2ms.yaml", "sitl_rovers3.yaml"):
+    for cfg in ("sitl_circle2ms.yaml", "sitl_circle1ms.yaml", "sitl_rovers3.yaml"):
         sc = scenario.load(ROOT / "configs" / cfg).model_copy(update={"step": STEP_S})
         names = [r.name for r in sc.robots if r.leader is not None]
         w_max = sc.control.limits.w_max or 1.0
