@@ -32,8 +32,10 @@ from typing import Any, Literal, TextIO
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fleet import geo, mavproto
+from fleet.dynamics import DynamicsParams, parse_spec
 from fleet.mavemu import EMULATOR_ARM_TEXTS, SITL_ARM_TEXTS, Outgoing, RoverModel, RoverParams
 from fleet.mavproto import mavlink
+from fleet.scenario import DynamicsCfg
 
 log = logging.getLogger("mavlink_rover_emulator")
 
@@ -252,6 +254,7 @@ class EmulatorCfg(BaseModel):
     gcs_sysid_param: Literal["SYSID_MYGCS", "MAV_GCS_SYSID"] = Field(
         "SYSID_MYGCS", description="the GCS id parameter's name (Rover 4.5/4.6; master: MAV_GCS_SYSID)"
     )
+    dynamics: DynamicsCfg | None = Field(None, description="the rover's response model (fleet.dynamics); None: ideal")
 
 
 def main(cfg: EmulatorCfg) -> int:
@@ -265,6 +268,9 @@ def main(cfg: EmulatorCfg) -> int:
         ekf_delay_s=cfg.ekf_delay_s,
         initial_yaw_ned_rad=math.radians(cfg.heading_deg),
         ackermann=cfg.frame == "ackermann",
+        dynamics=None
+        if (d := cfg.dynamics) is None
+        else DynamicsParams(d.tau_v, d.tau_w, d.dead_time, d.a_max, d.alpha_max),
     )
     _set_failsafe_params(model, cfg)
     key = mavproto.load_signing_key(cfg.signing_key_file, cfg.signing_key_env)
@@ -340,6 +346,12 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
         help="arming refusals before the EKF is ready: the emulator's one text, or real SITL's in turn",
     )
     _add_failsafe_args(ap)
+    ap.add_argument(
+        "--dynamics",
+        default=None,
+        metavar="tau_v=S,tau_w=S,dead_time=S,a_max=M/S2,alpha_max=RAD/S2",
+        help="the rover's response to its targets (a scenario's dynamics:, docs/sitl.md); default: at once",
+    )
     # "--home -35.36,149.16" would read as an option (argparse takes only plain negative numbers as values).
     args = list(sys.argv[1:] if argv is None else argv)
     for i in range(len(args) - 1):
@@ -347,6 +359,14 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
             args[i : i + 2] = [f"--home={args[i + 1]}", ""]
     a = ap.parse_args([x for x in args if x != ""])
     try:
+        dyn = None
+        if a.dynamics is not None:
+            try:
+                dyn = DynamicsCfg(**parse_spec(a.dynamics))
+            except ValueError as e:  # pydantic's ValidationError too: one line either way
+                msg = e.errors()[0] if isinstance(e, ValidationError) else None
+                why = f"{'.'.join(str(x) for x in msg['loc'])}: {msg['msg']}" if msg else str(e)
+                ap.error(f"--dynamics {a.dynamics!r}: {why}")
         home = [float(p) for p in a.home.split(",")]
         if len(home) == 2:
             home.append(0.0)
@@ -372,6 +392,7 @@ def _parse(argv: list[str] | None = None, prog: str = "mavlink_rover_emulator") 
             fs_gcs_timeout_s=a.fs_gcs_timeout,
             gcs_sysid_param=a.gcs_sysid_param,
             arm_texts=a.arm_texts,
+            dynamics=dyn,
         )
     except ValidationError as e:
         err = e.errors()[0]
