@@ -124,6 +124,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     headers, rows = report.table_rows(ms)
     print_table(headers, rows, title=f"{rec.metadata.get('scenario', Path(args.recording).name)}")
     print(report.approach_line(report.closest_approach(rec)))
+    for line in report.gap_lines(rec):  # an agent's death, a hole: no data, not a robot at rest
+        print(line)
     for m in ms:
         if m.unreachable:
             print(f"{m.follower}: slot unreachable in {m.unreachable} records; it needs up to {m.v_slot_max:.2f} m/s")

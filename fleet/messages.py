@@ -817,3 +817,93 @@ FORMATION_CHANGE_SCHEMA: dict[str, Any] = {
     },
     "required": ["version", "at_ns", "t", "robots"],
 }
+
+
+# --------------------------------------------------------------------------- supervision (fleet up)
+
+AGENTS_TOPIC = "_run/agents"  # after <ns>/: the Zenoh key (and, after /<ns>/, the recording's topic) of AgentEvent
+AGENT_EVENTS = ("died", "restarted", "gave_up")
+AGENT_KINDS = ("sim_robot", "mavlink_bridge", "leader", "follower", "recorder", "foxglove_live")  # agents.common
+
+
+class AgentEvent(NamedTuple):
+    """`fleet up`'s record of an agent's death and restart, on ``<ns>/_run/agents`` (only the supervisor may put
+    there: ``fleet.keys``) and in the recording's ``/<ns>/_run/agents``.  ``agent`` its kind, ``robot`` its robot
+    (``_run`` for the run's agents), ``event``: ``died`` (it ended while the run was on), ``restarted`` (a new
+    process, ``attempt`` 1, 2, ...) or ``gave_up`` (``fleet.restart.max_restarts`` reached, or restarts off: the
+    robot stays stopped); ``exit_code`` (an exit status) or ``signal`` (the signal's name) of the death;
+    ``t`` [s since the run's start] and ``stamp_ns`` [ns since the Unix epoch] when fleet up saw it; ``pid`` of
+    the process that died or was started; ``text`` one line for people; ``run_id`` the run's."""
+
+    agent: str
+    robot: str
+    event: str
+    t: float
+    stamp_ns: int
+    attempt: int = 0
+    exit_code: int | None = None
+    signal: str | None = None
+    pid: int | None = None
+    text: str = ""
+    run_id: str = ""
+
+
+def encode_agent_event(e: AgentEvent) -> bytes:
+    d: dict[str, Any] = {"v_schema": SCHEMA_VERSION}
+    for k, v in zip(AgentEvent._fields, e, strict=True):
+        if v is not None and not (k in ("text", "run_id") and v == ""):
+            d[k] = v
+    return orjson.dumps(d)
+
+
+def decode_agent_event(data: bytes | str) -> AgentEvent:
+    d = _obj(data)
+    agent, event = _str(d, "agent"), _str(d, "event")
+    if agent not in AGENT_KINDS:
+        raise MessageError(f"agent: not one of {', '.join(AGENT_KINDS)}")
+    if event not in AGENT_EVENTS:
+        raise MessageError(f"event: not one of {', '.join(AGENT_EVENTS)}")
+    robot = _str(d, "robot")
+    if robot != "_run":
+        _name(robot, "robot")
+    sig = d.get("signal")
+    if sig is not None and (not isinstance(sig, str) or not re.fullmatch(r"SIG[A-Z0-9+-]{1,16}|signal \d{1,3}", sig)):
+        raise MessageError("signal: not a signal name")
+    code = d.get("exit_code")
+    if code is not None and (type(code) is not int or not -(2**31) <= code < 2**31):
+        raise MessageError("exit_code: not an exit status")
+    return AgentEvent(
+        agent,
+        robot,
+        event,
+        _num(d, "t", TIME_MAX),
+        _int(d, "stamp_ns"),
+        _int(d, "attempt"),
+        code,
+        sig,
+        _opt_int(d, "pid"),
+        _str(d, "text", ""),
+        _run_id(d, required=False),
+    )
+
+
+AGENT_EVENT_SCHEMA: dict[str, Any] = {
+    "title": "fleet.AgentEvent",
+    "description": "fleet up's record of an agent's death, restart or the end of its restarts (docs/design.md).",
+    "type": "object",
+    "properties": {
+        "v_schema": {"type": "integer", "description": "schema version"},
+        "agent": {"type": "string", "description": "the agent's kind: " + ", ".join(AGENT_KINDS)},
+        "robot": {"type": "string", "description": "its robot (_run for the run's agents)"},
+        "event": {"type": "string", "description": "died | restarted | gave_up"},
+        "t": {"type": "number", "description": "when fleet up saw it [s since the run's start]"},
+        "stamp_ns": {"type": "integer", "description": "the same instant [ns since the Unix epoch]"},
+        "attempt": {"type": "integer", "description": "restarts so far of this agent (restarted: this one's number)"},
+        "exit_code": {"type": "integer", "description": "the exit status of the death (died)"},
+        "signal": {"type": "string", "description": "the signal that killed it (died), e.g. SIGKILL"},
+        "pid": {"type": "integer", "description": "the process that died, or the new one (restarted)"},
+        "text": {"type": "string", "description": "one line for people"},
+        "run_id": {"type": "string", "description": "the run's id (RunStart.run_id)"},
+    },
+    "required": ["agent", "robot", "event", "t", "stamp_ns", "attempt"],
+}

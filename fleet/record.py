@@ -33,6 +33,7 @@ from fleet.model import follower_from_relative
 
 NAMESPACE = "fleet"
 CHANGE_TOPIC = "_run/formation"  # after /<ns>/: the formation changes (messages.FormationChange)
+AGENTS_TOPIC = messages.AGENTS_TOPIC  # after /<ns>/: fleet up's records of agents' deaths and restarts
 
 
 def json_schemas() -> dict[str, foxglove.Schema]:
@@ -73,6 +74,7 @@ class McapWriter:
         self._chan: dict[tuple[str, str], Callable[[bytes, int], None]] = {}
         self._fox: dict[str, Callable[[bytes, int], None]] | None = None
         self._change: Callable[[bytes, int], None] | None = None
+        self._agents: Callable[[bytes, int], None] | None = None
         if metadata:
             self._w.write_metadata("fleet", metadata)
         self._closed = False
@@ -109,6 +111,15 @@ class McapWriter:
             )
             self._change = self._open(f"/{self.ns}/{CHANGE_TOPIC}", "json", sch)
         self._change(data, log_time_ns)
+
+    def agent_event(self, data: bytes, log_time_ns: int) -> None:
+        """Write one of fleet up's agent records (``messages.encode_agent_event``'s bytes) on ``/<ns>/_run/agents``."""
+        if self._agents is None:
+            sch = foxglove.Schema(
+                name="fleet.AgentEvent", encoding="jsonschema", data=json.dumps(messages.AGENT_EVENT_SCHEMA).encode()
+            )
+            self._agents = self._open(f"/{self.ns}/{AGENTS_TOPIC}", "json", sch)
+        self._agents(data, log_time_ns)
 
     def write_metadata(self, name: str, data: dict[str, str]) -> None:
         """One more MCAP metadata record (the recorder's end-of-run figures, ``RECORDER_STATS``)."""
@@ -229,6 +240,8 @@ class Recording:
     seqs: dict[tuple[str, str], list[int | None]] = field(default_factory=dict)  # (robot, kind): "seq", arrival order
     # the formation changes recorded on /<ns>/_run/formation, by version (each once; ``messages.FormationChange``)
     changes: list[messages.FormationChange] = field(default_factory=list)
+    # fleet up's records of agents' deaths and restarts on /<ns>/_run/agents, by time (``messages.AgentEvent``)
+    agent_events: list[messages.AgentEvent] = field(default_factory=list)
 
     @property
     def followers(self) -> list[str]:
@@ -432,6 +445,10 @@ def _is_change_topic(topic: str) -> bool:
     return topic.endswith("/" + CHANGE_TOPIC)
 
 
+def _is_agents_topic(topic: str) -> bool:
+    return topic.endswith("/" + AGENTS_TOPIC)
+
+
 def _changes(datas: list[bytes]) -> tuple[list[messages.FormationChange], int]:
     """The formation changes of the change channel, by version, each version once (the recorder writes every
     announcement it hears; `fleet up` repeats them), and how many messages did not decode."""
@@ -503,8 +520,18 @@ def read(path: str | Path) -> Recording:
     pose_in: dict[str, list[tuple[list[bytes], list[int]]]] = {}
     form_in: dict[str, list[list[bytes]]] = {}
     for topic, datas, logs in _scan(
-        buf, rec, want=lambda topic: _contract_topic(topic) is not None or _is_change_topic(topic)
+        buf,
+        rec,
+        want=lambda topic: _contract_topic(topic) is not None or _is_change_topic(topic) or _is_agents_topic(topic),
     ):
+        if _is_agents_topic(topic):
+            for data in datas:
+                try:
+                    rec.agent_events.append(messages.decode_agent_event(data))
+                except (messages.MessageError, OverflowError, TypeError, ValueError):
+                    rec.skipped += 1
+            rec.agent_events.sort(key=lambda e: e.t)
+            continue
         if _is_change_topic(topic):
             got, bad = _changes(datas)
             rec.changes = sorted({c.version: c for c in [*rec.changes, *got]}.values(), key=lambda c: c.version)

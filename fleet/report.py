@@ -25,6 +25,13 @@ distance from the follower to its slot):
 
 And over the whole fleet, from the pose channel (``closest_approach``): the closest approach
 of any two robots [m], which pair and when, and each pair's distance at the start.
+
+A gap in a robot's recorded poses longer than ``fleet.stale_after`` (``pose_gaps``: its agent died, a
+hole in the stream, a robot given up on) is no data, not a robot at rest: in a `fleet up` recording the
+formation records of a follower made while its own pose or the pose of the robot its slot is placed on was
+older than stale_after are left out of every metric above (neither in formation nor stopped, nor ``lost_frac``),
+the closest approach skips the instants a robot of the pair was not heard from, and ``gap_lines`` says each
+gap with its cause from fleet up's agent records (``/<ns>/_run/agents``).
 """
 
 from __future__ import annotations
@@ -161,9 +168,128 @@ def follower_metrics(
     )
 
 
+@dataclass
+class Gap:
+    """A stretch without a pose of ``robot``: from its last pose at ``t0`` [s] to the next at ``t1`` [s] (or the
+    recording's end, ``to_end``); ``cause``: what fleet up's agent records say of it ("" when they say nothing)."""
+
+    robot: str
+    t0: float
+    t1: float
+    to_end: bool = False
+    cause: str = ""
+
+    @property
+    def length(self) -> float:
+        return self.t1 - self.t0
+
+
+def _recording_end(rec: Recording) -> float:
+    ends = [float(p["t"][-1]) for p in rec.poses.values() if p["t"].size]
+    ends += [float(f["t"][-1]) for f in rec.formations.values() if f["t"].size]
+    return max(ends) if ends else 0.0
+
+
+def _cause(rec: Recording, robot: str, t0: float, t1: float) -> str:
+    """What the agent records of ``robot`` between ``t0`` and ``t1`` [s] say, in words."""
+    said = []
+    for e in rec.agent_events:
+        if e.robot != robot or not t0 - 1.0 <= e.t <= t1 + 0.5:
+            continue
+        how = f"killed by {e.signal}" if e.signal else f"exited with status {e.exit_code}"
+        if e.event == "died":
+            said.append(f"its {e.agent} {how} at t = {e.t:.2f} s")
+        elif e.event == "restarted":
+            said.append(f"restarted at t = {e.t:.2f} s")
+        else:
+            said.append(f"fleet up gave up on it at t = {e.t:.2f} s")
+    return "; ".join(said)
+
+
+def pose_gaps(rec: Recording, limit: float | None = None) -> list[Gap]:
+    """Every stretch longer than ``limit`` [s] (default: the run's ``stale_after``) without a recorded pose of a
+    robot of a `fleet up` recording, from the run's start to the recording's end (a simulated run has none)."""
+    if rec.metadata.get("source") != "fleet up":
+        return []
+    limit = stale_after(rec) if limit is None else limit
+    end = _recording_end(rec)
+    out = []
+    for robot in sorted(rec.poses):
+        t = rec.poses[robot]["t"]
+        t = t[t >= 0.0]
+        if t.size == 0:
+            continue
+        d = np.diff(t)
+        for k in np.nonzero(d > limit)[0]:
+            a, b = float(t[k]), float(t[k + 1])
+            out.append(Gap(robot, a, b, False, _cause(rec, robot, a, b)))
+        if end - float(t[-1]) > limit:
+            a = float(t[-1])
+            out.append(Gap(robot, a, end, True, _cause(rec, robot, a, end)))
+    return out
+
+
+def gap_lines(rec: Recording, gaps: list[Gap] | None = None) -> list[str]:
+    """One line per gap: "f1: no pose for 2.10 s from t = 40.30 s (its sim_robot killed by SIGKILL ...)"."""
+    gaps = pose_gaps(rec) if gaps is None else gaps
+    lines = [f"fleet up's agent records: {len(rec.agent_events)}"] if rec.agent_events else []
+    for e in rec.agent_events:
+        lines.append(f"  t = {e.t:7.2f} s  {e.agent} {e.robot}: {e.event}" + (f": {e.text}" if e.text else ""))
+    for g in gaps:
+        span = f"to the end ({g.length:.2f} s)" if g.to_end else f"for {g.length:.2f} s"
+        why = f" ({g.cause})" if g.cause else ""
+        lines.append(f"{g.robot}: no pose {span} from t = {g.t0:.2f} s{why}: no data, not a robot at rest")
+    return lines
+
+
+def _in_gaps(t: np.ndarray, gaps: list[Gap], limit: float) -> np.ndarray:
+    """Which instants ``t`` [s] fall where the robot's last pose was older than ``limit``: in (t0 + limit, t1)."""
+    out = np.zeros(t.size, bool)
+    for g in gaps:
+        out |= (t > g.t0 + limit) & (t < g.t1 if not g.to_end else t >= g.t0 + limit)
+    return out
+
+
+def _without_gaps(rec: Recording) -> Recording:
+    """``rec`` with every follower's records made while its own pose or its slot's robot's was a gap left out."""
+    gaps = pose_gaps(rec)
+    if not gaps:
+        return rec
+    limit = stale_after(rec)
+    by_robot: dict[str, list[Gap]] = {}
+    for g in gaps:
+        by_robot.setdefault(g.robot, []).append(g)
+    part = Recording(
+        rec.path, poses=rec.poses, metadata=rec.metadata, truncated=rec.truncated, changes=rec.changes,
+        agent_events=rec.agent_events, recorder=rec.recorder,
+    )  # fmt: skip
+    for name, f in rec.formations.items():
+        t = f["t"]
+        drop = _in_gaps(t, by_robot.get(name, []), limit)
+        leaders = f.get("leaders") or [f["leader"]] * t.size
+        for lead in set(leaders):
+            if lead in by_robot:
+                mine = np.fromiter((x == lead for x in leaders), dtype=bool, count=t.size)
+                drop |= mine & _in_gaps(t, by_robot[lead], limit)
+        keep = ~drop
+        if not keep.any():
+            continue
+        if keep.all():
+            part.formations[name] = f
+            continue
+        idx = np.nonzero(keep)[0]
+        part.formations[name] = {
+            k: (v[keep] if isinstance(v, np.ndarray) else [v[i] for i in idx] if isinstance(v, list) else v)
+            for k, v in f.items()
+        }
+    return part
+
+
 def metrics(rec: Recording) -> list[Metrics]:
     """Every follower's metrics; when the formation changed during the run (``rec.changes``), per segment
-    between the changes (``segments``), segment by segment, each labelled, with the leader of that tree."""
+    between the changes (``segments``), segment by segment, each labelled, with the leader of that tree.
+    Records made in a gap of the poses (``pose_gaps``) are no data: left out."""
+    rec = _without_gaps(rec)
     if not rec.changes:
         return [follower_metrics(rec, name) for name in rec.followers]
     out = []
@@ -271,12 +397,19 @@ def closest_approach(rec: Recording) -> Approach | None:
             xy[n] = (p["x"], p["y"])
         else:
             xy[n] = (np.interp(grid, p["t"], p["x"]), np.interp(grid, p["t"], p["y"]))
+    # an instant where a robot was not heard from for longer than stale_after is no data (``pose_gaps``)
+    gaps = pose_gaps(rec)
+    limit = stale_after(rec) if gaps else 0.0
+    heard = {n: ~_in_gaps(grid, [g for g in gaps if g.robot == n], limit) for n in names}
     best = Approach(math.inf, "", "", math.nan, {})
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
-            d = np.hypot(xy[a][0] - xy[b][0], xy[a][1] - xy[b][1])
+            raw = np.hypot(xy[a][0] - xy[b][0], xy[a][1] - xy[b][1])
+            d = np.where(heard[a] & heard[b], raw, np.inf)
+            if not np.isfinite(d).any():
+                continue
             k = int(np.argmin(d))
-            best.pairs[(a, b)] = (float(d[k]), float(d[0]))
+            best.pairs[(a, b)] = (float(d[k]), float(raw[0]))
             if d[k] < best.d:
                 best.d, best.a, best.b, best.t = float(d[k]), a, b, float(grid[k])
     return best

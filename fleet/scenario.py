@@ -501,6 +501,30 @@ class RobotCfg(_Strict):
         return self
 
 
+class RestartCfg(_Strict):
+    """`fleet up`'s supervision (docs/design.md, "Supervision"): what it does when a robot's agent dies while the
+    run is on (an exit status other than 0, or a signal; never while the run stops).  ``on-failure``: start it
+    again after ``backoff_s``, doubling each time up to ``backoff_max_s``, at most ``max_restarts`` times per
+    agent; then (or with ``never``) the robot stays stopped and its followers stop by their failsafes."""
+
+    policy: Literal["on-failure", "never"] = Field(
+        "on-failure",
+        description="on-failure: restart a robot's agent (sim_robot, mavlink_bridge, leader, follower) that died; "
+        "never: leave it dead (the followers' failsafes stop what depends on it)",
+    )
+    max_restarts: int = Field(3, ge=0, le=1000, strict=True, description="restarts per agent, at most")
+    backoff_s: Annotated[float, _N, Field(ge=0, le=600.0)] = Field(
+        0.5, description="wait before the first restart [s]; doubled for each next one"
+    )
+    backoff_max_s: Annotated[float, _N, Field(ge=0, le=3600.0)] = Field(
+        8.0, description="the longest wait before a restart [s]"
+    )
+
+    def backoff(self, attempt: int) -> float:
+        """The wait [s] before restart number ``attempt`` (1, 2, ...): backoff_s * 2^(attempt-1), capped."""
+        return min(self.backoff_s * 2.0 ** min(max(attempt - 1, 0), 60), self.backoff_max_s)
+
+
 class FleetCfg(_Strict):
     """How the distributed fleet (`fleet up`, `fleet agent`) runs a scenario; `fleet sim` ignores it."""
 
@@ -526,6 +550,9 @@ class FleetCfg(_Strict):
         max_length=4096,
         description="a Zenoh config file (JSON5, Zenoh's format) for every process of the fleet, relative to the "
         "scenario's folder; --zenoh-config and ZENOH_CONFIG come first (docs/zenoh.md)",
+    )
+    restart: RestartCfg = Field(
+        default_factory=RestartCfg, description="fleet up: what it does when a robot's agent dies mid-run"
     )
 
 

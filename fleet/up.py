@@ -39,11 +39,11 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fleet import formation, messages, reconfig, transport
+from fleet import formation, messages, reconfig, supervise, transport
 from fleet.cliutil import out_dir
 from fleet.clock import SignalFlag, ns
 from fleet.keys import SUPERVISOR
@@ -52,6 +52,9 @@ STARTUP_TIMEOUT_S = 60.0
 START_DELAY_S = 0.3
 SETTLE_S = 0.3  # after the stop order, so the recording shows the robots at rest
 EXIT_LOST_DATA = 3  # every agent fine, but a robot's recorded pose stream has a hole longer than stale_after
+EXIT_RESTARTED = 4  # an agent died mid-run and was restarted, and every agent ended well (1 wins, then 4, then 3)
+CONNECT_MARGIN_S = 3.0  # [s] past a bridge's connect_timeout (from its first "connecting") before fleet up gives up
+SPAWN_MARGIN_S = 20.0  # [s] past connect_timeout from the bridge's start when it never said "connecting"
 
 
 @dataclass
@@ -60,21 +63,44 @@ class Agent:
     kind: str
     proc: subprocess.Popen
     log: Path
-    died: str = ""  # why, when it ended before the stop
+    died: str = ""  # why, when it ended before the stop (and has not been restarted since)
     died_t: float | None = None
+    cmd: list[str] = field(default_factory=list)  # how it was started (a restart starts it so again)
+    restarts: int = 0  # how many times the supervisor started it again
+    restart_at: float | None = None  # [s since the epoch] when the next restart is due
+    deaths: list[str] = field(default_factory=list)  # every death mid-run, for the end-of-run lines
+    gave_up: bool = False
+    started: float = field(default_factory=time.monotonic)  # [s, monotonic] when this process was started
 
     @property
     def label(self) -> str:
         return self.kind if self.name == transport.RUN else f"{self.kind} {self.name}"
 
 
+def _exit_parts(rc: int) -> tuple[int | None, str | None]:
+    """(exit status, signal name) of ``Popen.returncode`` (negative: killed by that signal)."""
+    if rc >= 0:
+        return rc, None
+    try:
+        return None, signal.Signals(-rc).name
+    except ValueError:
+        return None, f"signal {-rc}"
+
+
 def _exit_text(rc: int) -> str:
-    if rc < 0:
-        try:
-            return f"killed by {signal.Signals(-rc).name}"
-        except ValueError:
-            return f"killed by signal {-rc}"
-    return f"exited with status {rc}"
+    code, sig = _exit_parts(rc)
+    return f"exited with status {code}" if sig is None else f"killed by {sig}"
+
+
+def _spawn(cmd: list[str], log: Path, append: bool = False) -> subprocess.Popen:
+    """One agent process, in its own session (a terminal's Ctrl-C reaches only fleet up), output to ``log``.
+    ``subprocess`` forks and execs in C with no Python code in between, so a restart while fleet up holds its
+    Zenoh session does not copy that session into a running process."""
+    with open(log, "ab" if append else "wb") as lf:
+        if append:
+            lf.write(f"\n---- fleet up: restarted at {time.strftime('%H:%M:%S')} ----\n".encode())
+            lf.flush()
+        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=lf, stderr=lf, start_new_session=True)
 
 
 def _log_tail(p: Path, n: int = 3) -> str:
@@ -102,6 +128,7 @@ class RobotStatus:
         self.last: dict[str, tuple[str, str, float]] = {}
         self.lines: collections.deque[str] = collections.deque()
         self.bad = 0
+        self.first: dict[str, dict[str, float]] = {}  # per robot, when [s, monotonic] each state was first heard
 
     def __call__(self, sample: Any) -> None:
         try:
@@ -112,6 +139,7 @@ class RobotStatus:
         robot, _ = self.keys.split(str(sample.key_expr))
         state, text = d.state, d.text
         now = time.monotonic()
+        self.first.setdefault(robot, {}).setdefault(state, now)
         prev = self.last.get(robot)
         # the same line again only for a wait that goes on, every REPEAT_S
         if (
@@ -461,12 +489,13 @@ def cmd_up(args: argparse.Namespace) -> int:
             if stats_dir is not None:
                 cmd += ["--stats", str(stats_dir / f"{name}.{kind}.json")]
             log = out / "logs" / f"{name}.{kind}.log"
-            with open(log, "wb") as lf:
-                proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=lf, stderr=lf, start_new_session=True)
-            agents.append(Agent(name, kind, proc, log))
+            agents.append(Agent(name, kind, _spawn(cmd, log), log, cmd=cmd))
         timeout = args.startup_timeout if args.startup_timeout is not None else startup_timeout(sc)
         print(f"fleet up: Zenoh router on {' '.join(listen)}; agents connect to {endpoint}", flush=True)
-        run = _Fleet(sc, duration, out, keys, conf, agents, expected, stop, why, tty, listen, timeout)
+        restart = (
+            sc.fleet.restart if args.restart is None else sc.fleet.restart.model_copy(update={"policy": args.restart})
+        )
+        run = _Fleet(sc, duration, out, keys, conf, agents, expected, stop, why, tty, listen, timeout, restart)
         return _run(run, recorder=not args.no_recorder)
     except transport.TransportError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -533,6 +562,7 @@ class _Fleet:
     tty: bool  # a live table, or plain lines
     listen: list[str] | None  # the router's endpoints as given (for the start line)
     startup_timeout: float  # [s]
+    restart: Any = None  # scenario.RestartCfg: the scenario's fleet.restart, with --restart on top
 
 
 def _run(f: _Fleet, recorder: bool) -> int:
@@ -557,6 +587,15 @@ def _run(f: _Fleet, recorder: bool) -> int:
         start_pub = s.declare_publisher(keys.start, congestion_control=block)
         stop_pub = s.declare_publisher(keys.stop, congestion_control=block)
         change_pub = s.declare_publisher(reconfig.change_key(keys.ns), congestion_control=block)
+        agents_pub = s.declare_publisher(f"{keys.ns}/{messages.AGENTS_TOPIC}", congestion_control=block)
+        # A restarted sim_robot goes on from its robot's last pose (bytes kept as they come, decoded only then).
+        last_pose: dict[str, bytes] = {}
+        if f.restart is not None and f.restart.policy == "on-failure" and any(a.kind == "sim_robot" for a in agents):
+            subs.append(
+                s.declare_subscriber(
+                    keys.all_pose, lambda sample: last_pose.__setitem__(str(sample.key_expr), sample.payload.to_bytes())
+                )
+            )
         try:
             # ---- wait until everyone is up (rovers: connected, GUIDED and armed)
             t_open = time.time()
@@ -570,11 +609,18 @@ def _run(f: _Fleet, recorder: bool) -> int:
                 early = [a for a in agents if a.proc.poll() is not None]
                 if early:
                     a = early[0]
+                    if a.kind == "mavlink_bridge":  # which rover, where, and the bridge's own reason
+                        print(f"error: {_no_rover(sc, a.name, _bridge_reason(a.log))}; giving up", file=sys.stderr)
+                        return 1
                     print(
                         f"error: agent {a.label} (pid {a.proc.pid}) {_exit_text(a.proc.returncode)} during startup: "
                         f"{_log_tail(a.log)}",
                         file=sys.stderr,
                     )
+                    return 1
+                silent = _unanswered(sc, agents, robot_status, time.monotonic())
+                if silent:
+                    print(f"error: {silent}; giving up", file=sys.stderr)
                     return 1
                 if stop.is_set():
                     print(f"fleet up: {why['signal']} during startup; stopping", file=sys.stderr)
@@ -584,11 +630,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
                     print(f"error: agents not up after {timeout:g} s: {miss}", file=sys.stderr)
                     return 1
                 time.sleep(0.05)
-            doc = [{"name": a.name, "kind": a.kind, "pid": a.proc.pid} for a in agents]
-            # Written aside and renamed: whoever waits for the file (a script, a checker) never reads it half-written.
-            tmp = out / "agents.json.tmp"
-            tmp.write_text(json.dumps(doc, indent=1) + "\n")
-            tmp.replace(out / "agents.json")
+            _write_agents(out, agents)
             start = time.time() + START_DELAY_S
             run_id = messages.new_run_id()
             start_msg = messages.encode_run_start(ns(start), duration, run_id)
@@ -601,7 +643,8 @@ def _run(f: _Fleet, recorder: bool) -> int:
                 f"running {sc.name!r} for {duration:g} s; Ctrl-C stops",
                 flush=True,
             )
-            dead: list[Agent] = []
+            dead: list[Agent] = []  # died mid-run and not (yet) restarted
+            sup = _Supervisor(f, agents_pub, run_id, start, last_pose)
             next_start = time.time() + 0.5
             with Display(followers, duration, tty) as disp:
                 while not stop.is_set():
@@ -612,11 +655,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
                     if now >= next_start:
                         start_pub.put(start_msg)  # for agents that join late
                         next_start = now + 0.5
-                    for a in agents:
-                        if not a.died and a.proc.poll() is not None:
-                            a.died, a.died_t = _exit_text(a.proc.returncode), elapsed
-                            dead.append(a)
-                            disp.note(f"agent {a.label} (pid {a.proc.pid}) {a.died} at t = {elapsed:.2f} s")
+                    sup.tick(now, dead, disp.note)
                     while robot_status.lines:
                         disp.note(robot_status.lines.popleft())
                     for line in status.unreachable_news():
@@ -646,6 +685,10 @@ def _run(f: _Fleet, recorder: bool) -> int:
             (out / CONTROL_FILE).unlink(missing_ok=True)  # the run is over: `fleet set` says so, without a wait
     problems = [f"agent {a.label} (pid {a.proc.pid}) {a.died} at t = {a.died_t:.2f} s" for a in dead]
     problems += ended_badly
+    # Deaths the supervisor mended: said, and exit EXIT_RESTARTED (unless something worse happened).
+    mended = [a for a in agents if a.deaths and not a.died]
+    for a in mended:
+        print(f"warning: agent {a.label}: {'; '.join(a.deaths)}; restarted {a.restarts} time(s), up at the end")
     mcap = out / "run.mcap"
     holes: list[Any] = []
     if mcap.is_file():
@@ -658,6 +701,8 @@ def _run(f: _Fleet, recorder: bool) -> int:
         cut = " (cut short; `fleet repair` rewrites it for other MCAP readers)" if rec.truncated else ""
         print(f"wrote {mcap}{cut}: poses of {len(rec.poses)} robots, formation records of {len(rec.formations)}")
         for line in report.loss_lines(rec, sc.name):
+            print(line)
+        for line in report.gap_lines(rec):
             print(line)
         holes = report.long_holes(rec, sc.fleet.stale_after)
     elif recorder:
@@ -674,7 +719,119 @@ def _run(f: _Fleet, recorder: bool) -> int:
         )
     if problems:
         return 1
+    if mended:
+        return EXIT_RESTARTED
     return EXIT_LOST_DATA if holes else 0
+
+
+def _write_agents(out: Path, agents: list[Agent]) -> None:
+    """``DIR/agents.json``: every agent started here and its current pid (rewritten on each restart)."""
+    doc = [{"name": a.name, "kind": a.kind, "pid": a.proc.pid, "restarts": a.restarts} for a in agents]
+    # Written aside and renamed: whoever waits for the file (a script, a checker) never reads it half-written.
+    tmp = out / "agents.json.tmp"
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    tmp.replace(out / "agents.json")
+
+
+class _Supervisor:
+    """`fleet up`'s supervision while the run is on (docs/design.md, "Supervision"): notices an agent's death,
+    records it (``messages.AgentEvent`` on ``<ns>/_run/agents``, which the recorder writes), and restarts it as
+    ``fleet.supervise.decide`` says, or gives up on it in one line.  Nothing is restarted once the run stops:
+    the main loop no longer calls ``tick`` then."""
+
+    def __init__(self, f: _Fleet, pub: Any, run_id: str, start: float, last_pose: dict[str, bytes]) -> None:
+        self.f, self.pub, self.run_id, self.start, self.last_pose = f, pub, run_id, start, last_pose
+
+    def event(self, a: Agent, event: str, now: float, rc: int | None = None, text: str = "") -> None:
+        code, sig = _exit_parts(rc) if rc is not None else (None, None)
+        e = messages.AgentEvent(
+            a.kind, a.name, event, now - self.start, round(now * 1e9), a.restarts, code, sig, a.proc.pid, text,
+            self.run_id,
+        )  # fmt: skip
+        self.pub.put(messages.encode_agent_event(e))
+
+    def tick(self, now: float, dead: list[Agent], note: Any) -> None:
+        """Deaths since the last tick, and the restarts due at ``now`` [s since the epoch]."""
+        t = now - self.start
+        for a in self.f.agents:
+            if a.restart_at is None and not a.died and a.proc.poll() is not None:
+                rc = a.proc.returncode
+                a.died, a.died_t = _exit_text(rc), max(t, 0.0)
+                a.deaths.append(f"{a.died} at t = {t:.2f} s")
+                dead.append(a)
+                d = supervise.decide(self.f.restart, a.kind, a.restarts, rc)
+                line = f"agent {a.label} (pid {a.proc.pid}) {a.died} at t = {t:.2f} s"
+                if d.restart:
+                    a.restart_at = now + d.wait_s
+                    line += f"; restarting it in {d.wait_s:g} s (restart {d.attempt} of {self.f.restart.max_restarts})"
+                self.event(a, "died", now, rc, line)
+                note(line)
+                if d.gave_up:
+                    a.gave_up = True
+                    self.event(a, "gave_up", now, rc, d.why)
+                    note(f"fleet up: gave up on agent {a.label}: {d.why}; robot {a.name} stays stopped")
+            if a.restart_at is not None and now >= a.restart_at:
+                self.restart(a, now, dead, note)
+
+    def restart(self, a: Agent, now: float, dead: list[Agent], note: Any) -> None:
+        cmd = list(a.cmd)
+        if a.kind == "sim_robot":
+            pose = self.last_pose.get(self.f.keys.pose(a.name))
+            try:
+                p = messages.decode_pose(pose) if pose is not None else None
+            except messages.MessageError:
+                p = None
+            if p is not None:  # "=": a negative number would read as a flag
+                cmd.append(f"--resume-pose={p.x!r},{p.y!r},{p.theta!r}")
+        a.proc = _spawn(cmd, a.log, append=True)
+        a.started = time.monotonic()
+        a.restarts += 1
+        a.restart_at, a.died, a.died_t = None, "", None
+        if a in dead:
+            dead.remove(a)
+        _write_agents(self.f.out, self.f.agents)
+        where = next((c.split("=", 1)[1] for c in cmd if c.startswith("--resume-pose=")), None)
+        text = f"agent {a.label} restarted (pid {a.proc.pid}, restart {a.restarts})" + (
+            f" at its last pose {where}" if where else ""
+        )
+        self.event(a, "restarted", now, text=text)
+        note(f"fleet up: {text}")
+
+
+def _bridge_reason(log: Path) -> str:
+    """The bridge's own last ``error:`` line (it names the robot and the URL), else its log's tail."""
+    try:
+        lines = [x.strip() for x in log.read_text(errors="replace").splitlines() if x.strip()]
+    except OSError:
+        return ""
+    errs = [x.removeprefix("error: ") for x in lines if x.startswith("error: ")]
+    return errs[-1] if errs else " | ".join(lines[-3:])
+
+
+def _no_rover(sc: Any, name: str, reason: str) -> str:
+    m = sc.mavlink_of(name)
+    return f"robot {name} ({m.url}): its mavlink_bridge gave up during startup: {reason}"
+
+
+def _unanswered(sc: Any, agents: list[Agent], rs: RobotStatus, now: float) -> str:
+    """One line for the first rover that has not answered its bridge within its ``connect_timeout`` (+ a margin):
+    counted from the bridge's first ``connecting`` status, else (it never said one) from its start; "" if none.
+    The bridge gives up by itself at its connect_timeout; this is fleet up's own limit, should it not."""
+    for a in agents:
+        if a.kind != "mavlink_bridge" or a.proc.poll() is not None:
+            continue
+        heard = rs.first.get(a.name, {})
+        if any(st != "connecting" for st in heard):  # connected (or past it): the rover answered
+            continue
+        m = sc.mavlink_of(a.name)
+        since = heard.get("connecting")
+        limit = m.connect_timeout + (CONNECT_MARGIN_S if since is not None else SPAWN_MARGIN_S)
+        if now - (since if since is not None else a.started) <= limit:
+            continue
+        last = rs.last.get(a.name)
+        said = f"; its bridge says: {last[1]}" if last and last[1] else "; its bridge never said a word"
+        return f"robot {a.name} ({m.url}): no rover answered within connect_timeout {m.connect_timeout:g} s{said}"
+    return ""
 
 
 def startup_timeout(sc: Any) -> float:
@@ -833,7 +990,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Run a scenario as a fleet of processes over Zenoh and record DIR/run.mcap.  Exit status: 0 "
         "every agent lived to the end and exited cleanly; 1 an agent died, hung or failed (named); 2 a bad "
         f"scenario or bad flags; {EXIT_LOST_DATA} lost data: every agent was fine but a robot's recorded pose "
-        "stream has a hole longer than fleet.stale_after (said on stderr; 1 wins over it).",
+        "stream has a hole longer than fleet.stale_after (said on stderr; 1 wins over it); "
+        f"{EXIT_RESTARTED}: an agent died mid-run and was restarted (fleet.restart), every agent ended well "
+        f"(1 wins over it, it over {EXIT_LOST_DATA}).",
     )
     p.add_argument("scenario")
     p.add_argument("--out", required=True, help="output folder (run.mcap, agents.json, logs/)")
@@ -851,6 +1010,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="serve the fleet live to Foxglove over WebSocket on 127.0.0.1:PORT (default 8765)",
     )
     p.add_argument("--stats", default=None, metavar="DIR", help="agents write their figures (JSON) here at exit")
+    p.add_argument(
+        "--restart",
+        choices=("on-failure", "never"),
+        default=None,
+        help="restart a robot's agent that dies mid-run (overrides the scenario's fleet.restart.policy; "
+        "default on-failure)",
+    )
     p.add_argument(
         "--startup-timeout",
         type=float,

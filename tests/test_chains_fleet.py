@@ -65,7 +65,7 @@ def test_reattach_after_sigkill_of_a_middle_robot_keeps_the_orphans_moving_on_th
     )
     out = tmp_path / "up"
     duration = 14.0
-    p = _up(scn, out, duration)
+    p = _up(scn, out, duration, "--restart", "never")  # f2 stays dead: its orphans reattach
     try:
         wait_file(out / "agents.json", UP_SLACK_S, p)
         wait_recorded(out / "run.mcap", lambda rec: _in_control(rec, ["f1", "f2", "f3", "f4"], 4.0), UP_SLACK_S, p)

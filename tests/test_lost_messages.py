@@ -24,9 +24,9 @@ CHAIN5 = str(REPO / "configs" / "chain5.yaml")
 SLACK_S = 60.0
 
 
-def _up(out: Path, duration: float, port: int) -> subprocess.Popen:
+def _up(out: Path, duration: float, port: int, *extra: str) -> subprocess.Popen:
     args = ["up", CHAIN5, "--duration", str(duration), "--out", str(out), "--plain", "--stats", str(out / "stats")]
-    return spawn([*args, "--listen", f"tcp/127.0.0.1:{port}"], log=out.parent / f"{out.name}.log")
+    return spawn([*args, *extra, "--listen", f"tcp/127.0.0.1:{port}"], log=out.parent / f"{out.name}.log")
 
 
 def _pid(out: Path, name: str, kind: str) -> int:
@@ -116,7 +116,7 @@ def test_a_hole_in_a_robots_stream_is_exit_3_and_said(tmp_path):
 def test_a_killed_robots_last_recorded_pose_is_at_rest(tmp_path):
     out, port = tmp_path / "up", transport.free_port()
     out.mkdir()
-    p = _up(out, 6.0, port)
+    p = _up(out, 6.0, port, "--restart", "never")  # it stays dead (restarts: test_supervision.py)
     try:
         wait_file(out / "agents.json", SLACK_S, p)
         moving = wait_recorded(

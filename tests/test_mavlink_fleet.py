@@ -122,7 +122,9 @@ def run(tmp_path_factory):
         scn = tmp / "sitl_rovers3_emulated.yaml"
         scn.write_text(yaml.safe_dump(d, sort_keys=False))
         res["scenario"] = scn
-        p = spawn(["up", str(scn), "--out", str(out), "--stats", str(tmp / "stats"), "--plain"], log=tmp / "up.log")
+        # --restart never: the killed controller stays dead, so its bridge must stop the rover (restarts: test_supervision)
+        args = ["up", str(scn), "--out", str(out), "--stats", str(tmp / "stats"), "--plain", "--restart", "never"]
+        p = spawn(args, log=tmp / "up.log")
         wait_file(out / "agents.json", UP_SLACK_S, p)
         t_agents = time.time()
         time.sleep(KILL_AT_S)

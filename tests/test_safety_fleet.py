@@ -36,8 +36,9 @@ robots:
 """
 
 
-def _run(scn: Path, out: Path, duration: float) -> subprocess.Popen:
-    return spawn(["up", str(scn), "--duration", str(duration), "--out", str(out), "--plain"], log=out.parent / "up.log")
+def _run(scn: Path, out: Path, duration: float, *extra: str) -> subprocess.Popen:
+    args = ["up", str(scn), "--duration", str(duration), "--out", str(out), "--plain", *extra]
+    return spawn(args, log=out.parent / "up.log")
 
 
 def _wait(p: subprocess.Popen, timeout: float) -> int:
@@ -69,7 +70,7 @@ def test_a_robot_that_falls_silent_is_still_avoided(tmp_path):
     scn = tmp_path / "stale.yaml"
     scn.write_text(STALE)
     out = tmp_path / "up"
-    p = _run(scn, out, 14.0)
+    p = _run(scn, out, 14.0, "--restart", "never")  # it stays silent: no supervisor brings it back
     try:
         wait_file(out / "agents.json", SLACK_S, p)
 

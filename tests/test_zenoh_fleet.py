@@ -124,7 +124,7 @@ def test_paper_case_runs_unchanged_under_fleet_up_close_to_fleet_sim(tmp_path):
 def test_killing_the_leader_stops_its_followers_within_a_second(tmp_path):
     sc = scenario.load(CHAIN5)
     out = tmp_path / "up"
-    p = _up(CHAIN5, out, 8.0)
+    p = _up(CHAIN5, out, 8.0, "--restart", "never")  # the failsafes, not the supervisor (test_supervision.py)
     followers = [r.name for r in sc.robots if r.leader is not None]
     try:
         wait_file(out / "agents.json", UP_SLACK_S, p)
@@ -187,7 +187,7 @@ def test_hand_started_agent_rejoins_and_its_follower_resumes(tmp_path):
     and the hand-started agent leaves by itself with status 0 after the run's stop order."""
     port = transport.free_port()
     out = tmp_path / "up"
-    p = _up(CHAIN5, out, 9.0, "--listen", f"tcp/127.0.0.1:{port}")
+    p = _up(CHAIN5, out, 9.0, "--restart", "never", "--listen", f"tcp/127.0.0.1:{port}")  # replaced by hand
     hand = None
     try:
         wait_file(out / "agents.json", UP_SLACK_S, p)

@@ -79,6 +79,8 @@ class AgentConfig:
     host: str = "127.0.0.1"
     port: int = 8765
     run_id: str | None = None  # with --start-at: the run whose stop orders count (--run-id)
+    # sim_robot restarted by `fleet up` mid-run: start where the robot was (x [m], y [m], theta [rad]; world ENU)
+    resume: tuple[float, float, float] | None = None
 
 
 def controller_kind(sc: Scenario, robot: str) -> str:
@@ -357,7 +359,28 @@ def add_args(p: argparse.ArgumentParser) -> None:
         help="mavlink_bridge: the rover's MAVLink URL (tcp:HOST:PORT, udpin:HOST:PORT, /dev/ttyUSB0), "
         "overriding the scenario's",
     )
+    p.add_argument(
+        "--resume-pose",
+        default=None,
+        metavar="X,Y,THETA",
+        help="sim_robot: start at this pose [m, m, rad; world ENU] instead of the scenario's (fleet up's restart)",
+    )
     transport.add_args(p)
+
+
+def _resume_pose(text: str | None, kind: str) -> tuple[float, float, float] | None:
+    """``--resume-pose X,Y,THETA`` as three finite numbers (sim_robot only); ValueError otherwise."""
+    if text is None:
+        return None
+    if kind != "sim_robot":
+        raise ValueError("--resume-pose applies only to sim_robot")
+    try:
+        x, y, th = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--resume-pose {text!r}: want X,Y,THETA (three numbers)") from None
+    if not all(abs(v) <= messages.POS_MAX for v in (x, y, th)):  # NaN and inf fail too
+        raise ValueError(f"--resume-pose {text!r}: want finite numbers")
+    return x, y, th
 
 
 def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
@@ -411,6 +434,7 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
         port=a.port,
         url=url,
         run_id=run_id,
+        resume=_resume_pose(getattr(a, "resume_pose", None), kind),
     )
 
 

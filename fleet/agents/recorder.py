@@ -154,6 +154,7 @@ def main(cfg: AgentConfig) -> int:
     # leader when reattached), so any of them is the contract.
     above: dict[str, set[str]] = {n: set() for n in leaders}
     change_key = reconfig.change_key(keys.ns)
+    agents_key = f"{keys.ns}/{messages.AGENTS_TOPIC}"  # fleet up's records of deaths and restarts (supervisor only)
     versions: set[int] = set()  # the formation changes recorded (each version once; fleet up repeats them)
 
     def learn(tree: dict[str, str | None]) -> None:
@@ -191,6 +192,7 @@ def main(cfg: AgentConfig) -> int:
         rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, on_msg))
         rt.undeclare_at_exit(s.declare_subscriber(keys.all_formation, on_msg))
         rt.undeclare_at_exit(s.declare_subscriber(change_key, on_msg))
+        rt.undeclare_at_exit(s.declare_subscriber(agents_key, on_msg))
         rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.all_alive, on_alive, history=True))
         w: record.McapWriter | None = None
 
@@ -235,6 +237,16 @@ def main(cfg: AgentConfig) -> int:
             robot, kind = keys.split(key)
             if key == change_key:
                 return change(data, log_ns)
+            if key == agents_key:
+                try:
+                    e = messages.decode_agent_event(data)
+                except (messages.MessageError, OverflowError, TypeError, ValueError) as err:
+                    books.reject(f"agent record: {str(err)[:60]}")
+                    return None
+                if state.get("run_id") and e.run_id != state["run_id"]:
+                    books.reject("agent record: of another run")
+                    return None
+                return transport.RUN, "agents", e, None
             if robot not in leaders or key not in (keys.pose(robot), keys.formation(robot)):
                 books.reject(f"{kind or 'key'}: not a contract channel of this scenario")
                 return None
@@ -284,9 +296,9 @@ def main(cfg: AgentConfig) -> int:
             if got is None:
                 return
             robot, kind, msg, seq = got
-            if robot == transport.RUN:  # a formation change: its own channel, no seq
+            if robot == transport.RUN:  # a formation change or an agent record: its own channel, no seq
                 assert w is not None
-                w.change(data, max(log_ns, last_log.get(key, 0)))
+                (w.agent_event if kind == "agents" else w.change)(data, max(log_ns, last_log.get(key, 0)))
                 last_log[key] = max(log_ns, last_log.get(key, 0))
                 written += 1
                 return

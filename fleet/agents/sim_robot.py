@@ -33,7 +33,8 @@ def main(cfg: AgentConfig) -> int:
     fc = sc.fleet
     rt = Runtime(cfg)
     keys = rt.keys
-    x0, y0, th0 = initial_poses(sc)[name]
+    # a restart by `fleet up` (docs/design.md, "Supervision") goes on from where the robot was, not from its home
+    x0, y0, th0 = cfg.resume if cfg.resume is not None else initial_poses(sc)[name]
     inbox: collections.deque[tuple[float, bytes]] = collections.deque()
     wake = rt.wake
 
