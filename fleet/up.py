@@ -816,19 +816,22 @@ def _no_rover(sc: Any, name: str, reason: str) -> str:
 def _unanswered(sc: Any, agents: list[Agent], rs: RobotStatus, now: float) -> str:
     """One line for the first rover that has not answered its bridge within its ``connect_timeout`` (+ a margin):
     counted from the bridge's first ``connecting`` status, else (it never said one) from its start; "" if none.
-    The bridge gives up by itself at its connect_timeout; this is fleet up's own limit, should it not."""
+    A bridge that has said ``link_error`` or ``refused`` is named at once (its process is still on its way out).
+    The bridge gives up by itself at its connect_timeout; the margin is fleet up's own limit, should it not."""
     for a in agents:
         if a.kind != "mavlink_bridge" or a.proc.poll() is not None:
             continue
         heard = rs.first.get(a.name, {})
+        m = sc.mavlink_of(a.name)
+        last = rs.last.get(a.name)
+        if last is not None and last[0] in ("link_error", "refused"):  # said before its process has ended
+            return f"robot {a.name} ({m.url}): its mavlink_bridge gave up during startup: {last[0]}: {last[1]}"
         if any(st != "connecting" for st in heard):  # connected (or past it): the rover answered
             continue
-        m = sc.mavlink_of(a.name)
         since = heard.get("connecting")
         limit = m.connect_timeout + (CONNECT_MARGIN_S if since is not None else SPAWN_MARGIN_S)
         if now - (since if since is not None else a.started) <= limit:
             continue
-        last = rs.last.get(a.name)
         said = f"; its bridge says: {last[1]}" if last and last[1] else "; its bridge never said a word"
         return f"robot {a.name} ({m.url}): no rover answered within connect_timeout {m.connect_timeout:g} s{said}"
     return ""

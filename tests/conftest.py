@@ -68,6 +68,8 @@ FILE_TIERS = {
     "test_safety.py": "unit",
     "test_safety_fleet.py": "system",
     "test_schedule.py": "unit",
+    "test_supervision.py": "system",  # one mixed fleet under fleet up (emulated rover, sim robots), two short ones
+    "test_supervision_unit.py": "unit",
     "test_sim.py": "unit",  # (mixed) the CLI test takes fleet_cmd
     "test_style.py": "system",  # runs ruff
     "test_transport.py": "system",  # (mixed) the key layout alone: unit
