@@ -14,8 +14,10 @@
    (``transport.make_config``);
 3. waits for every agent's liveliness token, writes ``DIR/agents.json``, then
    publishes the run's start epoch (repeated, so late joiners get it);
-4. shows live status (per follower: error, rate, state; a progress bar) and notes
-   any agent that dies;
+4. shows live status (per follower: error, rate, state; a progress bar) and supervises
+   the agents (``_Supervisor``, docs/design.md "Supervision"): a robot's agent that dies
+   while the run is on is recorded (``messages.AgentEvent`` on ``<ns>/_run/agents``) and
+   restarted as ``fleet.restart`` says (``fleet.supervise``), or given up on in one line;
 5. at the end of the duration, on Ctrl-C or SIGTERM: the stop order (robots halt,
    controllers command zero), then SIGTERM to the robot and controller agents,
    then to the recorder, which finishes ``DIR/run.mcap``; prints `fleet report`'s table.
@@ -23,7 +25,11 @@
 Exit 0 when every agent lived to the end and exited cleanly, 1 otherwise (naming
 which), 2 for a bad scenario or bad flags, 3 (``EXIT_LOST_DATA``) when every agent was
 fine but the recording lost data: a robot's recorded pose stream has a hole longer than
-``fleet.stale_after`` (1 wins over 3; the lost-data line is printed either way).
+``fleet.stale_after`` (1 wins over 3; the lost-data line is printed either way), 4
+(``EXIT_RESTARTED``) when an agent died mid-run and was restarted and every agent ended
+well (1 wins over 4, 4 over 3).  A rover that does not answer its bridge at startup is
+named with its URL as soon as the bridge gives up (its ``connect_timeout``), and fleet up
+stops (exit 1).
 With ``--only ROBOTS`` it starts the
 agents of only those robots and waits for the others' tokens from other machines.
 """

@@ -16,9 +16,14 @@ own stamps, from the run's start to the end of the recording or the robot agent'
 At the end it writes them to the MCAP (metadata record ``fleet_recorder``,
 ``record.RECORDER_STATS``) and to its stats JSON.
 
-When a robot's agent ends (its liveliness token goes) and its last pose shows it moving,
+When a sim_robot ends (its liveliness token goes) and its last pose shows it moving,
 the recorder writes a final at-rest pose (v = w = 0, the last pose's instant and place),
-so a killed robot is not recorded as driving.
+so a killed simulated robot (which ends with its process) is not recorded as driving.  Not
+for a rover: it outlives its bridge, so nothing is claimed of it after its last pose; the
+report reads the gap as no data (``report.pose_gaps``).
+
+`fleet up`'s records of agents' deaths and restarts (``<ns>/_run/agents``,
+``messages.AgentEvent``, of this run) are written on ``/<ns>/_run/agents``.
 
 The callback only queues; the main loop writes, adds the Foxglove scene (``/fleet/scene``,
 ``/fleet/tf``, fleet.foxglove) every ``SCENE_S`` and flushes the MCAP every ``FLUSH_S`` so
@@ -335,6 +340,10 @@ def main(cfg: AgentConfig) -> int:
                 r.ended_at = when
                 p = r.last
                 if p is None or (p.v == 0.0 and p.w == 0.0):
+                    continue
+                if robot_kind.get(robot) != "sim_robot":
+                    # a rover outlives its bridge (it drives on until its own failsafe): its last pose stays the
+                    # last thing known, and the gap after it is no data (report.pose_gaps), not a rover at rest
                     continue
                 data = messages.encode_pose_stamped(p.t, p.x, p.y, p.theta, 0.0, 0.0, round(p.stamp * 1e9))
                 key = keys.pose(robot)
