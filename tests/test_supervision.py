@@ -190,6 +190,18 @@ def test_killed_robot_agents_are_restarted_and_recorded(run):
     assert sorted(restarted) == [("f1", "sim_robot", 1), ("f2", "follower", 1), ("leader", "mavlink_bridge", 1)]
     for e in rec.agent_events:
         assert e.run_id and e.t < DURATION_S  # of this run, and none from the run's stop on
+    # figures (printed, not asserted): from the death fleet up saw to the restart, and to the robot's next pose
+    gaps = report.pose_gaps(rec)
+    for d in (e for e in rec.agent_events if e.event == "died"):
+        back = next(
+            (e.t for e in rec.agent_events if e.event == "restarted" and e.robot == d.robot and e.t > d.t), None
+        )
+        gap = next((g for g in gaps if g.robot == d.robot and g.t0 <= d.t <= g.t1), None)
+        print(
+            f"{d.agent} {d.robot} killed at t = {d.t:.2f} s: restarted "
+            + (f"{back - d.t:.2f} s later" if back is not None else "never")
+            + (f", no pose for {gap.length:.2f} s" if gap is not None else ", no gap in its poses > stale_after")
+        )
 
 
 def test_a_restarted_bridge_drives_its_rover_again_and_its_follower_resumes(run):
