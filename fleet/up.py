@@ -720,7 +720,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
         print(
             f"error: lost data: the recorded pose stream of {len(holes)} robot(s) has a hole longer than "
             f"fleet.stale_after ({sc.fleet.stale_after:g} s): {worst}"
-            + ("" if problems else f"; exit status {EXIT_LOST_DATA}"),
+            + ("" if problems else f"; exit status {EXIT_RESTARTED if mended else EXIT_LOST_DATA}"),
             file=sys.stderr,
         )
     if problems:

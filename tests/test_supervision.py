@@ -190,6 +190,12 @@ def test_killed_robot_agents_are_restarted_and_recorded(run):
     assert sorted(restarted) == [("f1", "sim_robot", 1), ("f2", "follower", 1), ("leader", "mavlink_bridge", 1)]
     for e in rec.agent_events:
         assert e.run_id and e.t < DURATION_S  # of this run, and none from the run's stop on
+    after_stop = run["log"].split("fleet up: stopping", 1)[1]
+    notes = [ln for ln in after_stop.splitlines() if ln.startswith(("fleet up: agent", "agent "))]
+    assert notes == []  # the normal end restarts nothing (no death noted, no restart)
+    # the deaths it mended are said at the end (f2's controller, the leader's bridge: up at the end)
+    assert "warning: agent follower f2: killed by SIGKILL" in after_stop
+    assert "warning: agent mavlink_bridge leader: killed by SIGKILL" in after_stop
     # figures (printed, not asserted): from the death fleet up saw to the restart, and to the robot's next pose
     gaps = report.pose_gaps(rec)
     for d in (e for e in rec.agent_events if e.event == "died"):
