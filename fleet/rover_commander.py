@@ -307,6 +307,7 @@ class Commander:
         deadline = start + timeout_s
         last: CommandRefused | None = None
         while True:
+            self._still_answering()
             try:
                 with self.cond:
                     mode, armed = self.state.mode, self.state.armed
@@ -321,12 +322,25 @@ class Commander:
                 return
             except CommandRefused as e:
                 last = e
+                self._still_answering()  # no ACK because nobody is there: say that, not a refusal
                 if progress is not None:
                     progress(f"waiting for the autopilot ({self.clock() - start:.0f} s): {e}")
             if self.clock() + retry_every_s > deadline:
                 assert last is not None
                 raise last
             self.pause(retry_every_s)
+
+    def _still_answering(self) -> None:
+        """``LinkError`` when the rover stopped answering while it was being engaged (``LinkState.check``: no
+        HEARTBEAT for ``heartbeat_timeout_s``, or its connection closed): an autopilot that exited after the
+        bridge connected (SITL did, issue 14) is said within a command's ACK wait, not after ``arm_timeout``."""
+        with self.cond:
+            lost, name, hb = self.state.link_lost, self.state.name, self.state.heartbeat_timeout_s
+        if lost:
+            raise LinkError(
+                f"{name}: the rover stopped answering while being armed (no HEARTBEAT for {hb:g} s, or its "
+                "connection closed)"
+            )
 
     def resume(self) -> None:
         """GUIDED again after our own stop (the rover armed in the HOLD we left): targets may go out again.

@@ -260,6 +260,33 @@ def test_report_shows_the_gaps_as_no_data_not_a_robot_at_rest(run):
     assert "sim_robot f1: gave_up" in p.stdout
 
 
+def test_a_rover_that_stops_answering_while_being_armed_is_a_link_error_not_a_wait_for_arm_timeout():
+    """SITL exited after the bridge connected (issue 14: fleet up then waited 165 s): the engage loop says the
+    rover stopped answering (a LinkError, which the bridge reports as link_error and fleet up names at once)
+    instead of retrying the arming for arm_timeout."""
+    from mav_helpers import HOME, emulator
+
+    from fleet.mavlink_link import CommandRefused, LinkError, RoverLink
+
+    with emulator(ekf_delay_s=600.0) as srv:  # refuses to arm for the whole test: PreArm, like SITL's EKF
+        link = RoverLink(f"tcp:127.0.0.1:{srv.port}", HOME, source_system=245, heartbeat_timeout_s=1.0, tcp_retries=0)
+        link.connect(5.0)
+        said: list[str] = []
+
+        def progress(text: str) -> None:
+            said.append(text)
+            if len(said) == 1:
+                srv.stop()  # the autopilot goes away after its first refusal
+
+        try:
+            with pytest.raises(LinkError, match="stopped answering while being armed") as ei:
+                link.engage(timeout_s=600.0, retry_every_s=0.3, progress=progress)
+            assert not isinstance(ei.value, CommandRefused)
+            assert len(said) == 1 and "refused" in said[0]  # one refusal, then the link's loss
+        finally:
+            link.close()
+
+
 class _Silent:
     """A TCP socket that accepts and never says a word (a rover's port with no autopilot behind it)."""
 
