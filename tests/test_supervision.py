@@ -31,7 +31,7 @@ from fleetcheck import FLEET, REPO, kill_tree, spawn, wait_file, wait_recorded
 from fleet import geo, record, report, transport
 
 pytestmark = pytest.mark.slow  # one ~20 s fleet up run, two short ones
-DURATION_S = 15.0
+DURATION_S = 300.0  # an upper bound: the test stops the run (SIGINT, a normal stop) once it has seen it all
 SLACK_S = 60.0  # startup and shutdown on a busy 2-core machine (a hang guard, not a figure)
 ORIGIN = geo.Geodetic(-35.363262, 149.165237, 584.0)
 
@@ -164,8 +164,14 @@ def run(tmp_path_factory):
         wait_recorded(mcap, _restarted_and_ok("f1", "f2"), SLACK_S, p)
         # 3. f1's robot again: max_restarts reached, fleet up gives up on it
         os.kill(_pid(out, "f1", "sim_robot"), signal.SIGKILL)
-        res["t_second_kill_wall"] = time.time()
-        res["rc"] = p.wait(DURATION_S + SLACK_S)
+
+        def f2_stopped_a_while(rec: record.Recording) -> bool:
+            gave = _events(rec, "f1", "gave_up")
+            return bool(gave) and rec.formations["f2"]["t"][-1] > gave[0].t + 2.0
+
+        wait_recorded(mcap, f2_stopped_a_while, SLACK_S, p)
+        p.send_signal(signal.SIGINT)  # the run's normal stop (as Ctrl-C): nothing may be restarted from here on
+        res["rc"] = p.wait(SLACK_S)
         res["log"] = (tmp / "up.log").read_text(errors="replace")
         res["rec"] = record.read(mcap)
         yield res
@@ -181,16 +187,16 @@ def run(tmp_path_factory):
 
 def test_killed_robot_agents_are_restarted_and_recorded(run):
     rec = run["rec"]
-    assert run["t_second_kill_wall"] < int(rec.metadata["start_ns"]) * 1e-9 + DURATION_S - 2.0, "kills came too late"
     died = {(e.robot, e.agent, e.pid): e for e in rec.agent_events if e.event == "died"}
     k = run["kill1"]
     assert died[("leader", "mavlink_bridge", k["bridge"])].signal == "SIGKILL"
     assert died[("f2", "follower", k["follower_f2"])].signal == "SIGKILL"
     restarted = [(e.robot, e.agent, e.attempt) for e in rec.agent_events if e.event == "restarted"]
     assert sorted(restarted) == [("f1", "sim_robot", 1), ("f2", "follower", 1), ("leader", "mavlink_bridge", 1)]
+    _, after_stop = run["log"].split("fleet up: stopping (SIGINT) at t = ", 1)
+    t_stop = float(after_stop.split(" ", 1)[0])
     for e in rec.agent_events:
-        assert e.run_id and e.t < DURATION_S  # of this run, and none from the run's stop on
-    after_stop = run["log"].split("fleet up: stopping", 1)[1]
+        assert e.run_id and e.t < t_stop  # of this run, and none from the run's stop on
     notes = [ln for ln in after_stop.splitlines() if ln.startswith(("fleet up: agent", "agent "))]
     assert notes == []  # the normal end restarts nothing (no death noted, no restart)
     # the deaths it mended are said at the end (f2's controller, the leader's bridge: up at the end)
