@@ -18,6 +18,7 @@ PURE = (
     "fleet.formation", "fleet.identify", "fleet.measure", "fleet.messages", "fleet.metric_defs", "fleet.model", "fleet.motion", "fleet.offset",
     "fleet.ops", "fleet.reconfig", "fleet.robot", "fleet.safety", "fleet.schedule", "fleet.sim",
     "fleet.gcs_failsafe",
+    "fleet.supervise",
 )  # fmt: skip
 IO = {"zenoh", "socket", "time", "threading", "os", "subprocess", "selectors", "signal", "pathlib", "io",
       "foxglove", "mcap", "matplotlib", "pymavlink", "fleet.clock", "fleet.transport", "fleet.record"}  # fmt: skip

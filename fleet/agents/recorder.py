@@ -16,9 +16,14 @@ own stamps, from the run's start to the end of the recording or the robot agent'
 At the end it writes them to the MCAP (metadata record ``fleet_recorder``,
 ``record.RECORDER_STATS``) and to its stats JSON.
 
-When a robot's agent ends (its liveliness token goes) and its last pose shows it moving,
+When a sim_robot ends (its liveliness token goes) and its last pose shows it moving,
 the recorder writes a final at-rest pose (v = w = 0, the last pose's instant and place),
-so a killed robot is not recorded as driving.
+so a killed simulated robot (which ends with its process) is not recorded as driving.  Not
+for a rover: it outlives its bridge, so nothing is claimed of it after its last pose; the
+report reads the gap as no data (``report.pose_gaps``).
+
+`fleet up`'s records of agents' deaths and restarts (``<ns>/_run/agents``,
+``messages.AgentEvent``, of this run) are written on ``/<ns>/_run/agents``.
 
 The callback only queues; the main loop writes, adds the Foxglove scene (``/fleet/scene``,
 ``/fleet/tf``, fleet.foxglove) every ``SCENE_S`` and flushes the MCAP every ``FLUSH_S`` so
@@ -154,6 +159,7 @@ def main(cfg: AgentConfig) -> int:
     # leader when reattached), so any of them is the contract.
     above: dict[str, set[str]] = {n: set() for n in leaders}
     change_key = reconfig.change_key(keys.ns)
+    agents_key = f"{keys.ns}/{messages.AGENTS_TOPIC}"  # fleet up's records of deaths and restarts (supervisor only)
     versions: set[int] = set()  # the formation changes recorded (each version once; fleet up repeats them)
 
     def learn(tree: dict[str, str | None]) -> None:
@@ -191,6 +197,7 @@ def main(cfg: AgentConfig) -> int:
         rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, on_msg))
         rt.undeclare_at_exit(s.declare_subscriber(keys.all_formation, on_msg))
         rt.undeclare_at_exit(s.declare_subscriber(change_key, on_msg))
+        rt.undeclare_at_exit(s.declare_subscriber(agents_key, on_msg))
         rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.all_alive, on_alive, history=True))
         w: record.McapWriter | None = None
 
@@ -235,6 +242,16 @@ def main(cfg: AgentConfig) -> int:
             robot, kind = keys.split(key)
             if key == change_key:
                 return change(data, log_ns)
+            if key == agents_key:
+                try:
+                    e = messages.decode_agent_event(data)
+                except (messages.MessageError, OverflowError, TypeError, ValueError) as err:
+                    books.reject(f"agent record: {str(err)[:60]}")
+                    return None
+                if state.get("run_id") and e.run_id != state["run_id"]:
+                    books.reject("agent record: of another run")
+                    return None
+                return transport.RUN, "agents", e, None
             if robot not in leaders or key not in (keys.pose(robot), keys.formation(robot)):
                 books.reject(f"{kind or 'key'}: not a contract channel of this scenario")
                 return None
@@ -284,9 +301,9 @@ def main(cfg: AgentConfig) -> int:
             if got is None:
                 return
             robot, kind, msg, seq = got
-            if robot == transport.RUN:  # a formation change: its own channel, no seq
+            if robot == transport.RUN:  # a formation change or an agent record: its own channel, no seq
                 assert w is not None
-                w.change(data, max(log_ns, last_log.get(key, 0)))
+                (w.agent_event if kind == "agents" else w.change)(data, max(log_ns, last_log.get(key, 0)))
                 last_log[key] = max(log_ns, last_log.get(key, 0))
                 written += 1
                 return
@@ -323,6 +340,10 @@ def main(cfg: AgentConfig) -> int:
                 r.ended_at = when
                 p = r.last
                 if p is None or (p.v == 0.0 and p.w == 0.0):
+                    continue
+                if robot_kind.get(robot) != "sim_robot":
+                    # a rover outlives its bridge (it drives on until its own failsafe): its last pose stays the
+                    # last thing known, and the gap after it is no data (report.pose_gaps), not a rover at rest
                     continue
                 data = messages.encode_pose_stamped(p.t, p.x, p.y, p.theta, 0.0, 0.0, round(p.stamp * 1e9))
                 key = keys.pose(robot)
