@@ -162,7 +162,8 @@ def run(tmp_path_factory):
         for n in ("fs", "nofs"):
             emus.append(_emulator(ports[n], HOMES[n], SYSIDS[n], tmp / f"{n}.jsonl", tmp / f"emu_{n}.log"))
         watches = {n: Watch(ports[n], SYSIDS[n]) for n in ports}
-        up = spawn(["up", str(scn), "--out", str(out), "--plain"], log=tmp / "up.log")
+        # --restart never: each rover is left to its own failsafe (a restarted bridge: test_supervision.py)
+        up = spawn(["up", str(scn), "--out", str(out), "--plain", "--restart", "never"], log=tmp / "up.log")
         wait_file(out / "agents.json", 120.0, up)
         # both rovers driving (GUIDED, armed, moving), seen on the second link
         for n, w in watches.items():

@@ -29,6 +29,7 @@ import pytest
 from fleetcheck import FLEET, REPO, kill_tree, spawn, wait_file, wait_recorded
 
 from fleet import geo, record, report, transport
+from fleet.mavproto import GUIDED, HOLD, mavlink
 
 pytestmark = pytest.mark.slow  # one ~20 s fleet up run, two short ones
 DURATION_S = 300.0  # an upper bound: the test stops the run (SIGINT, a normal stop) once it has seen it all
@@ -89,6 +90,7 @@ def _emulator(port: int, log: Path) -> subprocess.Popen:
         [
             *FLEET,
             *("agent", "mavlink-rover-emulator", "--port", str(port), "--ekf-delay", "0.5", "--sysid", "1"),
+            *("--record", str(log.with_suffix(".jsonl"))),  # what each bridge sent, in order
             *(f"--home={ORIGIN.lat_deg:.8f},{ORIGIN.lon_deg:.8f},{ORIGIN.alt_m:g}", "--heading", "90"),
         ],
         cwd=REPO,
@@ -100,6 +102,11 @@ def _emulator(port: int, log: Path) -> subprocess.Popen:
     line = p.stdout.readline().decode() if ready else ""
     assert line.startswith("listening"), f"emulator on {port} did not start: {line!r}"
     return p
+
+
+def _emu_records(path: Path) -> list[dict]:
+    """The emulator's ``--record`` lines: every message it received, with what it did."""
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def _pid(out: Path, name: str, kind: str) -> int:
@@ -174,6 +181,7 @@ def run(tmp_path_factory):
         res["rc"] = p.wait(SLACK_S)
         res["log"] = (tmp / "up.log").read_text(errors="replace")
         res["rec"] = record.read(mcap)
+        res["emu"] = _emu_records(tmp / "emu.jsonl")
         yield res
     finally:
         if p is not None:
@@ -224,6 +232,23 @@ def test_a_restarted_bridge_drives_its_rover_again_and_its_follower_resumes(run)
     assert after.sum() > 10  # the rover's poses flow again through the new bridge
     assert np.abs(lp["v"][after]).max() > 0.1  # and it is driven again
     assert _ok_after("f1", back)(rec)
+
+
+def test_a_restarted_bridges_first_act_is_hold(run):
+    """The rover was left armed in GUIDED by the killed bridge: the new one's first command is HOLD, then it
+    drives again (GUIDED) as the run goes on."""
+    links = list(dict.fromkeys(r["channel"] for r in run["emu"]))  # each bridge's own TCP link, in order
+    assert len(links) >= 2, "the restarted bridge never connected"
+    commands = [
+        r
+        for r in run["emu"]
+        if r["channel"] == links[1] and r["type"] in ("COMMAND_LONG", "SET_MODE", "SET_POSITION_TARGET_LOCAL_NED")
+    ]
+    first = commands[0]
+    assert first["type"] == "COMMAND_LONG" and first["fields"]["command"] == mavlink.MAV_CMD_DO_SET_MODE
+    assert first["fields"]["param2"] == HOLD and first["outcome"].startswith("ack 0")
+    modes = [r["fields"]["param2"] for r in commands if r["fields"].get("command") == mavlink.MAV_CMD_DO_SET_MODE]
+    assert modes[:2] == [HOLD, GUIDED]
 
 
 def test_a_restarted_sim_robot_goes_on_from_its_last_pose(run):
