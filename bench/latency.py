@@ -1,53 +1,275 @@
-"""Leader pose published -> the follower's cmd_vel received by its robot, over Zenoh, while chain5 runs.
+"""Leader pose -> the follower's cmd_vel, the fleet beside a bare zenoh-python relay of the same shape, in one run.
 
-Runs `fleet up configs/chain5.yaml` (control at 50 Hz) with per-agent stats.  Each
-follower's cmd_vel carries the stamp of the leader pose it answers; the follower's
-sim_robot records (arrival time - that stamp) for every command.  All processes are on
-one machine, so they share the wall clock.  The first second (start-up) is dropped.
-Prints one JSON line last: {"p50_ms": ..., "p99_ms": ...}.
+Each round runs, one after the other in an alternating order (so a change of the machine's
+load falls on both):
+
+- ``fleet``: `fleet up configs/chain5.yaml` (control at 50 Hz, 4 followers), its router on a
+  known port, with an outside probe (its own process and Zenoh session, a peer of that router)
+  subscribed to ``<ns>/*/cmd_vel``;
+- ``bare``: a bare relay of the same shape: a Zenoh router, a publisher of poses at 50 Hz (the
+  "robot", which also receives the commands), a process that answers each pose in its
+  subscriber callback with a command carrying the pose's stamp (the "follower"), and the same
+  outside probe.  The payloads are the fleet's (``fleet.messages``), so the bytes are alike.
+
+A sample is a command's ``src_stamp_ns`` (the stamp of the pose it answers) against its
+receipt, for the first command that answers each pose: at the outside probe, and at the robot
+(the fleet's ``sim_robot`` stats; the bare publisher's own callback).  All processes are on one
+host and share its clock.  The first second after the first command is dropped.  Prints, per
+round, both and the ratio fleet / bare at p50 and p99 with the load average, then the medians
+over the rounds; one JSON line last.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
 
-from _common import REPO, machine, pct, run_up
+from _common import REPO, machine, pct
+
+HERE = Path(__file__).resolve()
+
+
+# --------------------------------------------------------------------------- the processes of the bare relay
+# Run as `python bench/latency.py --role ROLE ...`; each opens its own Zenoh session.
+
+
+def _session(mode: str, connect: str | None, listen: str | None):
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps([connect]))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps([listen]))
+    return zenoh.open(conf)
+
+
+def _role_router(a: argparse.Namespace) -> None:
+    with _session("router", None, a.endpoint):
+        time.sleep(a.duration)
+
+
+def _role_relay(a: argparse.Namespace) -> None:
+    """The follower of the bare relay: answers each pose in its subscriber callback."""
+    import orjson
+
+    from fleet import messages
+
+    with _session("peer", a.endpoint, None) as s:
+        pub = s.declare_publisher("bare/f1/cmd_vel", express=True)
+        seq = [0]
+
+        def on_pose(sample) -> None:
+            src = orjson.loads(sample.payload.to_bytes())["stamp_ns"]
+            pub.put(messages.encode_cmd(0.1, 0.0, time.time_ns(), src, seq[0]))
+            seq[0] += 1
+
+        sub = s.declare_subscriber("bare/leader/pose", on_pose)
+        time.sleep(a.duration)
+        sub.undeclare()
+
+
+def _role_pub(a: argparse.Namespace) -> None:
+    """The robot of the bare relay: a pose at ``--rate`` Hz; receives the commands (latency at the robot)."""
+    import orjson
+
+    from fleet import messages
+
+    lat: list[float] = []
+    with _session("peer", a.endpoint, None) as s:
+
+        def on_cmd(sample) -> None:
+            now = time.time_ns()
+            src = orjson.loads(sample.payload.to_bytes())["src_stamp_ns"]
+            lat.append((now - src) * 1e-6)
+
+        sub = s.declare_subscriber("bare/f1/cmd_vel", on_cmd)
+        pub = s.declare_publisher("bare/leader/pose", express=True)
+        period = 1.0 / a.rate
+        t0 = time.time() + 0.5
+        k = 0
+        end = t0 + a.duration - 1.0
+        while True:
+            due = t0 + k * period
+            if due > end:
+                break
+            dt = due - time.time()
+            if dt > 0:
+                time.sleep(dt)
+            now = time.time_ns()
+            pub.put(messages.encode_pose_stamped(k * period, 0.0, 0.0, 0.0, 0.1, 0.0, now, k))
+            k += 1
+        time.sleep(0.2)
+        sub.undeclare()
+    Path(a.out).write_text(json.dumps({"latency_ms": lat}))
+
+
+def _role_probe(a: argparse.Namespace) -> None:
+    """The outside subscriber: every command's ``src_stamp_ns`` against its receipt, the first answer to each pose."""
+    import orjson
+
+    lat: list[float] = []
+    last: dict[str, int] = {}
+    with _session(a.probe_mode, a.endpoint, None) as s:
+
+        def on_cmd(sample) -> None:
+            now = time.time_ns()
+            try:
+                src = orjson.loads(sample.payload.to_bytes()).get("src_stamp_ns")
+            except orjson.JSONDecodeError:
+                return
+            key = str(sample.key_expr)
+            if src is None or last.get(key) == src:
+                return
+            last[key] = src
+            lat.append((now - src) * 1e-6)
+
+        sub = s.declare_subscriber(f"{a.ns}/*/cmd_vel", on_cmd)
+        time.sleep(a.duration)
+        sub.undeclare()
+    Path(a.out).write_text(json.dumps({"latency_ms": lat}))
+
+
+# --------------------------------------------------------------------------- one round of each
+
+
+def _free_port() -> int:
+    sys.path.insert(0, str(REPO))
+    from fleet.transport import free_port
+
+    return free_port()
+
+
+def _me(role: str, endpoint: str, duration: float, out: Path | None = None, **kw: object) -> list[str]:
+    cmd = [sys.executable, str(HERE), "--role", role, "--endpoint", endpoint, "--duration", str(duration)]
+    if out is not None:
+        cmd += ["--out", str(out)]
+    for k, v in kw.items():
+        cmd += [f"--{k.replace('_', '-')}", str(v)]
+    return cmd
+
+
+def _settled(xs: list[float], rate: float) -> list[float]:
+    return xs[int(rate) :]  # ~1 s of samples at the rate: the start-up
+
+
+def run_fleet(scenario: str, duration: float, probe_mode: str, work: Path) -> dict:
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    up = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "up", scenario, "--duration", str(duration), "--out", str(work / "up"),
+         "--stats", str(work / "stats"), "--plain", "--listen", ep],
+        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    time.sleep(0.3)  # the router is up before the agents are
+    probe = subprocess.Popen(_me("probe", ep, duration + 8, work / "probe.json", probe_mode=probe_mode, ns="fleet"))
+    _, err = up.communicate(timeout=duration + 120)
+    probe.wait(timeout=duration + 60)
+    stats = [json.loads(f.read_text()) for f in sorted((work / "stats").glob("*.json"))]
+    robot: list[float] = []
+    for s in stats:
+        if s["kind"] == "sim_robot":
+            robot += _settled(s["latency_ms"], 50)
+    outside = json.loads((work / "probe.json").read_text())["latency_ms"] if (work / "probe.json").exists() else []
+    return {"outside": outside[50 * 4 :], "robot": robot, "fleet_up_exit": up.returncode,
+            "err": err.decode(errors="replace")[-300:] if up.returncode else ""}  # fmt: skip
+
+
+def run_bare(duration: float, rate: float, probe_mode: str, work: Path) -> dict:
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    procs = [subprocess.Popen(_me("router", ep, duration + 6))]
+    time.sleep(0.3)
+    procs.append(
+        subprocess.Popen(_me("probe", ep, duration + 4, work / "bprobe.json", probe_mode=probe_mode, ns="bare"))
+    )
+    procs.append(subprocess.Popen(_me("relay", ep, duration + 3)))
+    time.sleep(1.0)  # everyone connected before the first pose
+    procs.append(subprocess.Popen(_me("pub", ep, duration, work / "bpub.json", rate=rate)))
+    for p in reversed(procs):
+        p.wait(timeout=duration + 60)
+    outside = json.loads((work / "bprobe.json").read_text())["latency_ms"]
+    robot = json.loads((work / "bpub.json").read_text())["latency_ms"]
+    return {"outside": _settled(outside, rate), "robot": _settled(robot, rate)}
+
+
+def _fig(xs: list[float]) -> dict[str, float]:
+    return {"p50_ms": round(pct(xs, 50), 3), "p99_ms": round(pct(xs, 99), 3), "n": len(xs)}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--role", choices=("router", "relay", "pub", "probe"), default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--endpoint", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--ns", default="fleet", help=argparse.SUPPRESS)
+    ap.add_argument("--rate", type=float, default=50.0, help="the bare relay's pose rate [Hz] (chain5's: 50)")
+    ap.add_argument("--duration", type=float, default=20.0, help="each run [s]")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of (fleet, bare), alternating which goes first")
+    ap.add_argument("--probe-mode", choices=("peer", "client"), default="peer", help="the outside probe's Zenoh mode")
     ap.add_argument("--scenario", default=str(REPO / "configs" / "chain5.yaml"))
+    ap.add_argument("--no-bare", action="store_true", help="the fleet only (no baseline)")
     a = ap.parse_args()
-    rc, _out, stats = run_up(a.scenario, a.duration)
-    lat: list[float] = []
-    per: dict[str, dict[str, float]] = {}
-    for s in stats:
-        if s["kind"] == "sim_robot" and s["latency_ms"]:
-            xs = s["latency_ms"][50:]  # ~1 s at 50 Hz
-            lat += xs
-            per[s["name"]] = {"p50_ms": pct(xs, 50), "p99_ms": pct(xs, 99), "n": len(xs)}
-    hop_in: list[float] = []
-    react: list[float] = []
-    for s in stats:
-        if s["kind"] == "follower":
-            hop_in += s.get("hop_in_ms", [])[50:]
-            react += s.get("react_ms", [])[50:]
-    print(
-        f"breakdown: leader pose stamp -> follower callback p50 {pct(hop_in, 50):.3f} / p99 {pct(hop_in, 99):.3f} ms; "
-        f"callback -> cmd_vel put p50 {pct(react, 50):.3f} / p99 {pct(react, 99):.3f} ms"
-    )
-    for name, d in sorted(per.items()):
-        print(f"{name}: p50 {d['p50_ms']:.3f} ms, p99 {d['p99_ms']:.3f} ms over {d['n']} commands")
-    print(
-        json.dumps(
-            {"p50_ms": round(pct(lat, 50), 3), "p99_ms": round(pct(lat, 99), 3), "p999_ms": round(pct(lat, 99.9), 3),
-             "max_ms": round(max(lat), 3) if lat else None, "samples": len(lat), "fleet_up_exit": rc,
-             "scenario": a.scenario.rsplit("/", 1)[-1], "duration_s": a.duration, "machine": machine()}
-        )
-    )  # fmt: skip
+    if a.role is not None:
+        {"router": _role_router, "relay": _role_relay, "pub": _role_pub, "probe": _role_probe}[a.role](a)
+        return
+    rounds = []
+    for i in range(a.rounds):
+        work = Path(tempfile.mkdtemp(prefix=f"fleet-lat{i}-"))
+        order = ("fleet", "bare") if i % 2 == 0 else ("bare", "fleet")
+        r: dict[str, object] = {"round": i}
+        for what in order:
+            if what == "bare" and a.no_bare:
+                continue
+            load = os.getloadavg()[0]
+            got = (
+                run_fleet(a.scenario, a.duration, a.probe_mode, work)
+                if what == "fleet"
+                else run_bare(a.duration, a.rate, a.probe_mode, work)
+            )
+            r[what] = {"outside": _fig(got["outside"]), "robot": _fig(got["robot"]), "load1": round(load, 2)}
+            if what == "fleet":
+                r[what]["fleet_up_exit"] = got["fleet_up_exit"]  # type: ignore[index]
+        if "bare" in r:
+            f, b = r["fleet"], r["bare"]
+            r["ratio"] = {
+                at: {q: round(f[at][q] / b[at][q], 2) for q in ("p50_ms", "p99_ms")}  # type: ignore[index]
+                for at in ("outside", "robot")
+            }
+        rounds.append(r)
+        print(json.dumps(r), flush=True)
+
+    def med(what: str, at: str, q: str) -> float | None:
+        xs = [r[what][at][q] for r in rounds if what in r]  # type: ignore[index]
+        return round(statistics.median(xs), 3) if xs else None
+
+    summary: dict[str, object] = {
+        w: {at: {q: med(w, at, q) for q in ("p50_ms", "p99_ms")} for at in ("outside", "robot")}
+        for w in ("fleet", "bare")
+        if not (w == "bare" and a.no_bare)
+    }
+    if not a.no_bare:
+        summary["ratio_of_medians"] = {
+            at: {q: round(med("fleet", at, q) / med("bare", at, q), 2) for q in ("p50_ms", "p99_ms")}  # type: ignore[operator]
+            for at in ("outside", "robot")
+        }
+    for w, d in summary.items():
+        print(f"{w}: " + "; ".join(f"{at} p50 {v['p50_ms']} p99 {v['p99_ms']}" for at, v in d.items()))  # type: ignore[union-attr]
+    print(json.dumps({**summary, "rounds": len(rounds), "duration_s": a.duration,
+                      "scenario": a.scenario.rsplit("/", 1)[-1], "load1_end": round(os.getloadavg()[0], 2),
+                      "machine": machine()}))  # fmt: skip
 
 
 if __name__ == "__main__":
+    threading.current_thread().name = "latency"
     main()
