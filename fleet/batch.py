@@ -36,7 +36,7 @@ from fleet.follower import FollowerCore, LeaderCore, control_step
 from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
 from fleet.model import follower_from_relative, relative_coordinates, unicycle_core, unicycle_step
 from fleet.motion import Motion
-from fleet.ops import NumpyOps
+from fleet.npops import NumpyOps
 from fleet.safety import Neighbour
 from fleet.scenario import RelativeCfg, Scenario, SweepCfg
 

@@ -201,12 +201,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# The agent kinds (``fleet.agents.common.KINDS``), here so that `fleet agent KIND` needs no import to know one.
+AGENT_KINDS = ("sim_robot", "mavlink_bridge", "leader", "follower", "recorder", "foxglove_live")
+
+
+def _agent(argv: list[str]) -> int:
+    """`fleet agent KIND ...` (KIND one of ``AGENT_KINDS``) on its own parser: the full parser imports every
+    subcommand's module (numpy, the report, the emulator: ~0.5 s and ~25 MB), which an agent process, one of
+    the fleet's 2N+1, never uses (docs/performance.md).  Same flags, same exit statuses."""
+    try:
+        from fleet.agents.common import add_args, run
+
+        p = argparse.ArgumentParser(prog="fleet agent", description="Run one agent.")
+        p.add_argument("kind", choices=AGENT_KINDS)
+        add_args(p)
+        args = p.parse_args(argv)
+        return run(args.kind, args)
+    except KeyboardInterrupt:
+        return 130
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["agent"] and len(argv) > 1 and argv[1] in ("mavlink-rover-emulator", "mavlink_rover_emulator"):
         from fleet.rover_emulator import run_emulator
 
         return run_emulator(argv[2:])  # its own flags (no scenario), parsed by the emulator
+    if argv[:1] == ["agent"] and len(argv) > 1 and argv[1] in AGENT_KINDS:
+        return _agent(argv[1:])
     try:
         # Imported here, inside the try: a Ctrl-C while the modules load (pydantic, numpy: a second or
         # so) ends quietly with 130, like one later; only the few light imports above are outside it.

@@ -30,7 +30,7 @@ from fleet import report
 from fleet.build import build_offset
 from fleet.metric_defs import CONV_TOL_M, TAIL_FRAC
 from fleet.model import relative_core
-from fleet.ops import NumpyOps
+from fleet.npops import NumpyOps
 from fleet.record_memory import MemorySink, Tee
 from fleet.scenario import LAW_NAMES, Scenario, ScenarioError, SweepCfg, load, with_law
 

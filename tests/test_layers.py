@@ -16,7 +16,7 @@ APP = ("fleet.agents", "fleet.cli", "fleet.up", "fleet.rover_emulator")
 PURE = (
     "fleet.batch", "fleet.build", "fleet.chain", "fleet.control", "fleet.follower", "fleet.formation",
     "fleet.measure", "fleet.messages", "fleet.metric_defs", "fleet.model", "fleet.motion", "fleet.offset",
-    "fleet.ops", "fleet.reconfig", "fleet.robot", "fleet.safety", "fleet.schedule", "fleet.sim",
+    "fleet.npops", "fleet.ops", "fleet.reconfig", "fleet.robot", "fleet.safety", "fleet.schedule", "fleet.sim",
 )  # fmt: skip
 IO = {"zenoh", "socket", "time", "threading", "os", "subprocess", "selectors", "signal", "pathlib", "io",
       "foxglove", "mcap", "matplotlib", "pymavlink", "fleet.clock", "fleet.transport", "fleet.record"}  # fmt: skip

@@ -33,6 +33,7 @@ import argparse
 import contextlib
 import enum
 import faulthandler
+import gc
 import json
 import os
 import resource
@@ -304,12 +305,12 @@ class Runtime:
     def wait_start(self) -> float | None:
         """The run's start [s since the epoch], or None when told to leave first."""
         if self.cfg.start_at is not None:
-            return self.cfg.start_at
+            return _frozen(self.cfg.start_at)
         while self.check():
             v = self._start.value
             if v is not None:
                 self.run_id = v.run_id
-                return float(v.start)
+                return _frozen(float(v.start))
             self._start.event.wait(0.1)
             self._start.event.clear()
         return None
@@ -327,6 +328,17 @@ class Runtime:
         tmp = self.cfg.stats.with_suffix(".tmp")
         tmp.write_text(json.dumps(d))
         tmp.replace(self.cfg.stats)
+
+
+def _frozen(start: float) -> float:
+    """``start``, once every object the agent made so far (its modules, the scenario's models, its session's
+    wrappers: ~10^5 objects) is moved out of the cyclic garbage collector's reach (``gc.freeze``).  A full
+    collection would otherwise walk them all, a pause of several ms in the control loop now and then (a
+    missed deadline; an agent's faulthandler dump once showed it "Garbage-collecting"); what the loop
+    allocates afterwards is collected as before."""
+    gc.collect()
+    gc.freeze()
+    return start
 
 
 # --------------------------------------------------------------------------- command line
