@@ -27,13 +27,15 @@ def machine() -> dict[str, object]:
     return {"cpus": os.cpu_count(), "cpu": model, "python": platform.python_version()}
 
 
-def run_up(scenario: str | Path, duration: float, workdir: Path | None = None) -> tuple[int, Path, list[dict]]:
-    """`fleet up` with --stats; returns (exit status, output folder, every agent's stats)."""
+def run_up(
+    scenario: str | Path, duration: float, workdir: Path | None = None, extra: list[str] | None = None
+) -> tuple[int, Path, list[dict]]:
+    """`fleet up` with --stats (and ``extra`` flags); returns (exit status, output folder, every agent's stats)."""
     work = Path(workdir or tempfile.mkdtemp(prefix="fleet-bench-"))
     out, stats = work / "up", work / "stats"
     p = subprocess.run(
         [sys.executable, "-m", "fleet.cli", "up", str(scenario), "--duration", str(duration), "--out", str(out),
-         "--stats", str(stats), "--plain"],
+         "--stats", str(stats), "--plain", *(extra or [])],
         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=duration + 120,
     )  # fmt: skip
     got = [json.loads(f.read_text()) for f in sorted(stats.glob("*.json"))]
@@ -68,4 +70,25 @@ def chain_yaml(n_followers: int, rate_hz: float = 50.0, duration: float = 30.0) 
             "    initial_relative: {lx: -1.1, ly: -1.0, e_theta: 0.1}",
         ]
         prev = f"f{i}"
+    return "\n".join(lines) + "\n"
+
+
+def wedge_yaml(n_followers: int, rate_hz: float = 50.0, duration: float = 30.0) -> str:
+    """chain5's law with n followers in a wedge: two echelons behind the leader, ``a1, a2, ...`` to its right
+    and ``b1, b2, ...`` to its left (a tree of two chains; ``a`` gets the odd one)."""
+    head = chain_yaml(0, rate_hz, duration).replace("name: chain1", f"name: wedge{n_followers + 1}")
+    lines = [head.rstrip("\n")]
+    arms = {"a": ("5*pi/4", -1.0), "b": ("3*pi/4", 1.0)}
+    prev = {"a": "leader", "b": "leader"}
+    for i in range(n_followers):
+        arm = "a" if i % 2 == 0 else "b"
+        k = i // 2 + 1
+        phi, side = arms[arm]
+        lines += [
+            f"  - name: {arm}{k}",
+            f"    leader: {prev[arm]}",
+            f"    offset: {{l: 1.5, phi: {phi}}}",
+            f"    initial_relative: {{lx: -1.1, ly: {side}, e_theta: 0.1}}",
+        ]
+        prev[arm] = f"{arm}{k}"
     return "\n".join(lines) + "\n"

@@ -1,31 +1,64 @@
-"""Scale: the largest chain that holds 50 Hz with under 1 % missed control deadlines, with CPU and memory per process.
+"""Scale: the largest chain and the largest wedge that hold 50 Hz with under 1 % missed deadlines, recording on and off.
 
-For each chain length N (followers), runs `fleet up` on chain5's law and offsets
-with N followers for ``--duration`` seconds and reads every agent's stats: a
-follower missed a deadline when it ran a tick more than half a period after its
-trigger (the new leader pose, or its timer); the fraction is missed / ticks over all
-followers.  A chain holds when that is under 1 % and every follower ticks at 98 % of
-the rate or more.  ``gap_frac`` is the fraction of ticks more than 1.5 periods after the
-previous one, where one late robot counts once for every follower below it.  CPU is the agent's
-CPU time over its lifetime (incl. start-up) divided by wall time; memory its max RSS.
-Stops at the first N that fails.  Prints one JSON line last.
+For each shape (``--shapes``: ``chain``, chain5's law with N followers in an echelon; ``wedge``, two
+echelons behind the leader, a tree) and each N of ``--sizes`` (followers), runs `fleet up` for
+``--duration`` seconds, with the recorder (``rec``) and, with ``--recorder both``, without it
+(``norec``: `fleet up --no-recorder`), and reads:
+
+- every follower's stats: a follower missed a deadline when it ran a tick more than half a period
+  after its trigger (the new leader pose, or its timer); ``missed_frac`` = missed / ticks over all
+  followers; ``min_rate_hz``, the slowest follower's rate while ``ok``;
+- with the recorder, the recording: ``rec_late_frac``, the fraction of each follower's recorded
+  formation records (one a tick) more than 1.5 periods after the one before, by their ``t`` (the
+  tick's instant), over the run's middle (the first and last 2 s dropped): the gaps, as recorded;
+- CPU (CPU time over the agent's lifetime, start-up included, / wall time) [% of a core] and max
+  RSS [MB] of each agent kind, the mean CPU and the largest RSS over the agents of that kind.
+
+A size holds when `fleet up` exits 0, every agent reports, missed_frac < 1 % and every follower
+ticks at 98 % of the rate or more.  Each (shape, recorder) goes up the sizes until the first that
+fails.  Prints each run with the load average before it, then one JSON line last.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
+import os
+import sys
 import tempfile
 from pathlib import Path
 
-from _common import chain_yaml, machine, run_up
+from _common import REPO, chain_yaml, machine, run_up, wedge_yaml
 
 
-def one(n: int, duration: float, rate: float) -> dict:
-    work = Path(tempfile.mkdtemp(prefix=f"fleet-scale{n}-"))
-    scn = work / f"chain{n + 1}.yaml"
-    scn.write_text(chain_yaml(n, rate, duration))
-    rc, _out, stats = run_up(scn, duration, work)
+def rec_late(out: Path, rate: float) -> float | None:
+    """From the recording: the fraction of formation-record intervals over 1.5 periods (the run's middle)."""
+    sys.path.insert(0, str(REPO))
+    from fleet import record
+
+    mcap = out / "run.mcap"
+    if not mcap.exists():
+        return None
+    rec = record.read(mcap)
+    late = total = 0
+    for f in rec.formations.values():
+        xs = [float(x) for x in f["t"]]
+        if not xs:
+            continue
+        xs = [x for x in xs if xs[0] + 2.0 <= x <= xs[-1] - 2.0]
+        for a, b in itertools.pairwise(xs):
+            total += 1
+            late += b - a > 1.5 / rate
+    return round(late / total, 5) if total else None
+
+
+def one(shape: str, n: int, duration: float, rate: float, recorder: bool) -> dict:
+    work = Path(tempfile.mkdtemp(prefix=f"fleet-scale-{shape}{n}-"))
+    scn = work / f"{shape}{n + 1}.yaml"
+    scn.write_text((chain_yaml if shape == "chain" else wedge_yaml)(n, rate, duration))
+    load = os.getloadavg()[0]
+    rc, out, stats = run_up(scn, duration, work, [] if recorder else ["--no-recorder"])
     fol = [s for s in stats if s["kind"] == "follower"]
     ticks = sum(s["ticks"] for s in fol)
     missed = sum(s["missed"] for s in fol)
@@ -38,48 +71,56 @@ def one(n: int, duration: float, rate: float) -> dict:
                 "cpu_pct": round(100 * sum(s["cpu_frac"] for s in ss) / len(ss), 2),
                 "maxrss_mb": round(max(s["maxrss_mb"] for s in ss), 1),
             }
-    return {
+    expected = 2 * n + 1 + (1 if recorder else 0)
+    r = {
+        "shape": shape,
+        "recorder": recorder,
         "followers": n,
-        "processes": len(stats),
+        "processes": expected + 1,  # the agents and fleet up
+        "load1_before": round(load, 2),
         "fleet_up_exit": rc,
         "missed_frac": round(missed / max(ticks, 1), 5),
         "gap_frac": round(gaps / max(ticks, 1), 5),
+        "rec_late_frac": rec_late(out, rate) if recorder else None,
         "rate_hz": round(sum(s["ok_rate_hz"] for s in fol) / len(fol), 2) if fol else 0.0,  # mean over followers
         "min_rate_hz": round(min(s["ok_rate_hz"] for s in fol), 2) if fol else 0.0,
         "agents_reporting": len(stats),
-        "per_process": per_kind,
+        "per_kind": per_kind,
     }
+    r["holds"] = (
+        rc == 0
+        and r["missed_frac"] < 0.01
+        and r["min_rate_hz"] >= 0.98 * rate  # every follower keeps (at least) the rate
+        and len(stats) == expected
+    )
+    return r
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--sizes", default="4,7,10,13,16")
+    ap.add_argument("--sizes", default="10,13,16,20")
+    ap.add_argument("--shapes", default="chain,wedge")
+    ap.add_argument("--recorder", choices=("on", "off", "both"), default="both")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--rate", type=float, default=50.0)
     a = ap.parse_args()
-    results = []
-    best = None
-    for n in (int(x) for x in a.sizes.split(",")):
-        r = one(n, a.duration, a.rate)
-        ok = (
-            r["fleet_up_exit"] == 0
-            and r["missed_frac"] < 0.01
-            and r["min_rate_hz"] >= 0.98 * a.rate  # every follower keeps (at least) the rate
-            and r["agents_reporting"] == 2 * n + 3
-        )
-        r["holds"] = ok
-        results.append(r)
-        print(json.dumps(r))
-        if not ok:
-            break
-        best = r
-    print(
-        json.dumps(
-            {"largest_chain_followers": best["followers"] if best else 0, "rate_hz": a.rate,
-             "missed_frac": best["missed_frac"] if best else None,
-             "per_process": best["per_process"] if best else None, "runs": len(results), "machine": machine()}
-        )
-    )  # fmt: skip
+    recs = {"on": [True], "off": [False], "both": [True, False]}[a.recorder]
+    sizes = [int(x) for x in a.sizes.split(",")]
+    best: dict[str, object] = {}
+    runs = 0
+    for shape in a.shapes.split(","):
+        for recorder in recs:
+            key = f"{shape}_{'rec' if recorder else 'norec'}"
+            best[key] = None
+            for n in sizes:
+                r = one(shape, n, a.duration, a.rate, recorder)
+                runs += 1
+                print(json.dumps(r), flush=True)
+                if not r["holds"]:
+                    break
+                best[key] = {k: r[k] for k in ("followers", "processes", "missed_frac", "rec_late_frac", "per_kind")}
+    print(json.dumps({"largest_holding": best, "sizes": sizes, "rate_hz": a.rate, "duration_s": a.duration,
+                      "runs": runs, "load1_end": round(os.getloadavg()[0], 2), "machine": machine()}))  # fmt: skip
 
 
 if __name__ == "__main__":

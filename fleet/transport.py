@@ -432,6 +432,57 @@ class Latest:
             self.rejects(self.what, why)
 
 
+class Newest:
+    """The newest payload of one key, kept by zenoh (a ``RingChannel(1)``: no Python callback per message) and
+    decoded when the agent's loop asks for it (``poll``, once a tick): for what the loop reads but that need not
+    wake it, such as a controller's own robot's pose.  A callback per message would take the GIL from the
+    loop 50 times a second per key for a value read at the tick anyway.  ``value`` is the newest that decoded
+    (None before); what does not decode, or is stamped in the future (as ``Latest``), is counted in ``bad``
+    (and ``rejects``, when given), never stored."""
+
+    def __init__(
+        self, decode: Callable[[bytes], Any], clock_now: Callable[[], float], rejects: Rejects | None, what: str
+    ) -> None:
+        self._decode = decode
+        self._now = clock_now
+        self.rejects = rejects
+        self.what = what
+        self.value: Any = None
+        self.count = 0
+        self.bad = 0
+        self._sub: Any = None
+
+    def declare(self, session: zenoh.Session) -> Any:
+        """Subscribe to ``what`` (returns the subscriber, for undeclaring)."""
+        self._sub = session.declare_subscriber(self.what, zenoh.handlers.RingChannel(1))
+        return self._sub
+
+    def poll(self) -> Any:
+        """Take what came since the last poll (the newest only) and return ``value``."""
+        from fleet.messages import stamp_in_future
+
+        sample = self._sub.try_recv() if self._sub is not None else None
+        if sample is None:
+            return self.value
+        try:
+            v = self._decode(sample.payload.to_bytes())
+        except Exception as e:  # a malformed message is counted, never fatal
+            self._reject(_why(e))
+            return self.value
+        now = self._now()
+        if stamp_in_future(getattr(v, "stamp", None), now):
+            self._reject(f"stamped {v.stamp - now:.3g} s in the future")
+            return self.value
+        self.value = v
+        self.count += 1
+        return v
+
+    def _reject(self, why: str) -> None:
+        self.bad += 1
+        if self.rejects is not None:
+            self.rejects(self.what, why)
+
+
 class PoseBook:
     """Every other robot's newest pose (the safety filter's neighbours), without a Python callback per message.
 

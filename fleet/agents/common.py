@@ -426,8 +426,16 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
     )
 
 
+# Zenoh's runtime threads for an agent (zenoh-runtime reads $ZENOH_RUNTIME once, at the session's first use):
+# one receiving thread instead of two.  An agent's links carry a few hundred small messages a second, which one
+# thread reads without falling behind; two cost about 10 % more CPU per agent in wake-ups and hand-offs
+# (bench/cost.py, docs/performance.md).  A $ZENOH_RUNTIME the user sets wins.
+ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
+
+
 def run(kind: str, a: argparse.Namespace) -> int:
     install_early_signals()  # first: a signal from here on is kept until Runtime acts on it
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     import importlib
 
     from fleet.scenario import ScenarioError

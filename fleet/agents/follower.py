@@ -221,7 +221,7 @@ def main(cfg: AgentConfig) -> int:
     keys = rt.keys
     period = 1.0 / fc.control_rate_hz
     rej = rt.rejects
-    own = transport.Latest(messages.decode_pose, clock.now, None, rej, keys.pose(name))
+    own = transport.Newest(messages.decode_pose, clock.now, rej, keys.pose(name))  # read at the tick, wakes no one
     cmd_seq, form_seq, st_seq, ref_seq = Seq(), Seq(), Seq(), Seq()
     alive = transport.AliveWatch(keys)
     status_timeout = max(1.0, 3.0 / fc.status_rate_hz)
@@ -245,7 +245,7 @@ def main(cfg: AgentConfig) -> int:
         links.declare(s, keys, alive)
         rt.on_exit(ExitStep.UNDECLARE, lambda: links.undeclare())  # the links current at exit
         rt.on_exit(ExitStep.UNDECLARE, changes.undeclare)
-        rt.undeclare_at_exit(s.declare_subscriber(keys.pose(name), own))
+        rt.undeclare_at_exit(own.declare(s))
         rt.undeclare_at_exit(s.declare_subscriber(reconfig.change_key(keys.ns), changes.latest))
         for sub in book.declare(s):
             rt.undeclare_at_exit(sub)
@@ -312,7 +312,7 @@ def main(cfg: AgentConfig) -> int:
                 else ()
             )
             tick = core.step(
-                now, lp, own.value, alive.has(links.leader, links.need),
+                now, lp, own.poll(), alive.has(links.leader, links.need),
                 upstream_ok(links.lstatus, now, status_timeout), neighbours=nbs,
                 ref=links.ref.value if links.ref is not None else None, root=top.value if top is not None else None,
                 above=[(ap.value, alive.has(a, k), upstream_ok(ast, now, status_timeout)) for a, ap, ast, k in links.above],

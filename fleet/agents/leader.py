@@ -31,14 +31,14 @@ def main(cfg: AgentConfig) -> int:
     period = 1.0 / fc.control_rate_hz
     grid = FixedRate(0.0, period)  # replaced at the run's start; the stats read whichever is current
     rej = rt.rejects
-    own = transport.Latest(messages.decode_pose, clock.now, None, rej, keys.pose(name))
+    own = transport.Newest(messages.decode_pose, clock.now, rej, keys.pose(name))  # read at the tick
     # With the safety filter on: its own pose and every other robot's, so it stops for what is in its way.
     safe = sc.safety_of(name).enabled
     book = transport.PoseBook(keys, [r.name for r in sc.robots if r.name != name] if safe else [], clock.now, rej)
     cmd_seq, st_seq = Seq(), Seq()
     with rt.session(f"for leader {name}") as s:
         if safe:
-            rt.undeclare_at_exit(s.declare_subscriber(keys.pose(name), own))
+            rt.undeclare_at_exit(own.declare(s))
             for sub in book.declare(s):
                 rt.undeclare_at_exit(sub)
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
@@ -75,7 +75,7 @@ def main(cfg: AgentConfig) -> int:
                 v, w = 0.0, 0.0
             elif safe:
                 book.refresh()  # a root's loop has no hot path waiting on a pose: read them now
-                v, w = core.step(now, own.value, book.others())
+                v, w = core.step(now, own.poll(), book.others())
             else:
                 v, w = core.step(now)
             cmd_pub.put(messages.encode_cmd(v, w, ns(now), seq=cmd_seq()))
