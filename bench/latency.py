@@ -163,13 +163,13 @@ def _settled(xs: list[float], rate: float) -> list[float]:
     return xs[int(rate) :]  # ~1 s of samples at the rate: the start-up
 
 
-def run_fleet(scenario: str, duration: float, probe_mode: str, work: Path) -> dict:
+def run_fleet(scenario: str, duration: float, probe_mode: str, work: Path, tree: Path = REPO) -> dict:
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     up = subprocess.Popen(
         [sys.executable, "-m", "fleet.cli", "up", scenario, "--duration", str(duration), "--out", str(work / "up"),
          "--stats", str(work / "stats"), "--plain", "--listen", ep],
-        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        cwd=tree, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(tree)},
     )  # fmt: skip
     time.sleep(0.3)  # the router is up before the agents are
     probe = subprocess.Popen(_me("probe", ep, duration + 8, work / "probe.json", probe_mode=probe_mode, ns="fleet"))
@@ -177,11 +177,16 @@ def run_fleet(scenario: str, duration: float, probe_mode: str, work: Path) -> di
     probe.wait(timeout=duration + 60)
     stats = [json.loads(f.read_text()) for f in sorted((work / "stats").glob("*.json"))]
     robot: list[float] = []
+    hop_in: list[float] = []
+    react: list[float] = []
     for s in stats:
         if s["kind"] == "sim_robot":
             robot += _settled(s["latency_ms"], 50)
+        elif s["kind"] == "follower":
+            hop_in += _settled(s.get("hop_in_ms", []), 50)
+            react += _settled(s.get("react_ms", []), 50)
     outside = json.loads((work / "probe.json").read_text())["latency_ms"] if (work / "probe.json").exists() else []
-    return {"outside": outside[50 * 4 :], "robot": robot, "fleet_up_exit": up.returncode,
+    return {"outside": outside[50 * 4 :], "robot": robot, "fleet_up_exit": up.returncode, "hop_in": hop_in, "react": react,
             "err": err.decode(errors="replace")[-300:] if up.returncode else ""}  # fmt: skip
 
 
@@ -219,6 +224,9 @@ def main() -> None:
     ap.add_argument("--probe-mode", choices=("peer", "client"), default="peer", help="the outside probe's Zenoh mode")
     ap.add_argument("--scenario", default=str(REPO / "configs" / "chain5.yaml"))
     ap.add_argument("--no-bare", action="store_true", help="the fleet only (no baseline)")
+    ap.add_argument(
+        "--before", default=None, help="an older build's tree: its fleet runs too (`before`), in the same rotation"
+    )
     a = ap.parse_args()
     if a.role is not None:
         {"router": _role_router, "relay": _role_relay, "pub": _role_pub, "probe": _role_probe}[a.role](a)
@@ -226,26 +234,36 @@ def main() -> None:
     rounds = []
     for i in range(a.rounds):
         work = Path(tempfile.mkdtemp(prefix=f"fleet-lat{i}-"))
-        order = ("fleet", "bare") if i % 2 == 0 else ("bare", "fleet")
+        kinds = ["fleet"] + (["before"] if a.before else []) + ([] if a.no_bare else ["bare"])
+        order = kinds[i % len(kinds) :] + kinds[: i % len(kinds)]  # rotated each round
         r: dict[str, object] = {"round": i}
         for what in order:
-            if what == "bare" and a.no_bare:
-                continue
             load = os.getloadavg()[0]
-            got = (
-                run_fleet(a.scenario, a.duration, a.probe_mode, work)
-                if what == "fleet"
-                else run_bare(a.duration, a.rate, a.probe_mode, work)
-            )
+            wdir = work / what
+            wdir.mkdir()
+            if what == "bare":
+                got = run_bare(a.duration, a.rate, a.probe_mode, wdir)
+            else:
+                tree = Path(a.before).resolve() if what == "before" else REPO
+                scn = str(tree / Path(a.scenario).resolve().relative_to(REPO)) if what == "before" else a.scenario
+                got = run_fleet(scn, a.duration, a.probe_mode, wdir, tree)
             r[what] = {"outside": _fig(got["outside"]), "robot": _fig(got["robot"]), "load1": round(load, 2)}
-            if what == "fleet":
+            if what != "bare":
                 r[what]["fleet_up_exit"] = got["fleet_up_exit"]  # type: ignore[index]
+                r[what]["pose_to_callback"] = _fig(got["hop_in"])  # type: ignore[index]
+                r[what]["callback_to_put"] = _fig(got["react"])  # type: ignore[index]
         if "bare" in r:
             f, b = r["fleet"], r["bare"]
             r["ratio"] = {
                 at: {q: round(f[at][q] / b[at][q], 2) for q in ("p50_ms", "p99_ms")}  # type: ignore[index]
                 for at in ("outside", "robot")
             }
+            if "before" in r:
+                o = r["before"]
+                r["ratio_before"] = {
+                    at: {q: round(o[at][q] / b[at][q], 2) for q in ("p50_ms", "p99_ms")}  # type: ignore[index]
+                    for at in ("outside", "robot")
+                }
         rounds.append(r)
         print(json.dumps(r), flush=True)
 
@@ -255,14 +273,18 @@ def main() -> None:
 
     summary: dict[str, object] = {
         w: {at: {q: med(w, at, q) for q in ("p50_ms", "p99_ms")} for at in ("outside", "robot")}
-        for w in ("fleet", "bare")
-        if not (w == "bare" and a.no_bare)
+        for w in ("fleet", "before", "bare")
+        if not (w == "bare" and a.no_bare) and not (w == "before" and not a.before)
     }
     if not a.no_bare:
-        summary["ratio_of_medians"] = {
-            at: {q: round(med("fleet", at, q) / med("bare", at, q), 2) for q in ("p50_ms", "p99_ms")}  # type: ignore[operator]
-            for at in ("outside", "robot")
-        }
+        for w in ("fleet", "before") if a.before else ("fleet",):
+            summary[f"{w}/bare"] = {  # the median over the rounds of each round's ratio (the same load)
+                at: {
+                    q: round(statistics.median(r[w][at][q] / r["bare"][at][q] for r in rounds), 2)  # type: ignore[index]
+                    for q in ("p50_ms", "p99_ms")
+                }
+                for at in ("outside", "robot")
+            }
     for w, d in summary.items():
         print(f"{w}: " + "; ".join(f"{at} p50 {v['p50_ms']} p99 {v['p99_ms']}" for at, v in d.items()))  # type: ignore[union-attr]
     print(json.dumps({**summary, "rounds": len(rounds), "duration_s": a.duration,

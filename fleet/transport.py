@@ -29,7 +29,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import zenoh
 
@@ -381,6 +381,16 @@ def _why(e: BaseException) -> str:
     return str(e).splitlines()[0][:200] if str(e) else type(e).__name__
 
 
+class Wake(Protocol):
+    """What a ``Latest`` sets on every arrival: a ``threading.Event``, or an object that acts on the arrival
+    itself (the follower's ``HotWake``: its tick in the callback)."""
+
+    def set(self) -> None: ...
+    def is_set(self) -> bool: ...
+    def wait(self, timeout: float | None = None) -> bool: ...
+    def clear(self) -> None: ...
+
+
 class Latest:
     """The newest payload of one key, stored by a tiny callback; ``event`` is set on every arrival.
 
@@ -395,13 +405,13 @@ class Latest:
         self,
         decode: Callable[[bytes], Any],
         clock_now: Callable[[], float],
-        event: threading.Event | None = None,
+        event: Wake | None = None,
         rejects: Rejects | None = None,
         what: str = "",
     ):
         self._decode = decode
         self._now = clock_now
-        self.event = event if event is not None else threading.Event()
+        self.event: Wake = event if event is not None else threading.Event()
         self.value: Any = None
         self.received: float | None = None
         self.count = 0

@@ -25,6 +25,7 @@ import contextlib
 import math
 import sys
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -66,6 +67,42 @@ def status(
     )  # fmt: skip
 
 
+class HotWake:
+    """What a new leader pose sets (``transport.Latest``'s ``event``): ``tick`` (the follower's, once its run
+    started) runs the tick right there in Zenoh's callback thread when it is due, so the pose -> cmd_vel path
+    has no thread hand-off; when it is not due (half a period since the last tick has not passed:
+    ``fleet.schedule``), or a tick is running, it wakes the loop (``wake``), which runs it at its due instant.
+    The loop keeps the timer (the failsafes' ticks without a pose) and everything else that wakes it."""
+
+    def __init__(self, wake: threading.Event) -> None:
+        self.wake = wake
+        self.on = True  # False once the exit began: no more ticks from the callback
+        self.tick: Callable[[], bool] | None = None  # True when it ticked
+
+    def set(self) -> None:
+        t = self.tick
+        if t is None or not t():
+            self.wake.set()
+
+    def is_set(self) -> bool:
+        return self.wake.is_set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self.wake.wait(timeout)
+
+    def clear(self) -> None:
+        self.wake.clear()
+
+    def close(self, lock: threading.Lock) -> Callable[[], None]:
+        """The exit step that ends the callback's ticks (once a running one is done)."""
+
+        def off() -> None:
+            with lock:
+                self.on = False
+
+        return off
+
+
 _IDLE = threading.Event()  # the event of a subscriber that wakes no one (set by its callback, waited on by none)
 
 
@@ -87,8 +124,9 @@ class Links:
     subs: list[Any] = field(default_factory=list)
 
     @classmethod
-    def of(cls, sc: Any, a: reconfig.Anchors, mode: str, rt: Runtime) -> Links:
-        """The links of a follower at the place ``a`` in a tree, whose slot ``mode`` (formation.reference) places."""
+    def of(cls, sc: Any, a: reconfig.Anchors, mode: str, rt: Runtime, hot: HotWake | None = None) -> Links:
+        """The links of a follower at the place ``a`` in a tree, whose slot ``mode`` (formation.reference) places;
+        a new leader pose sets ``hot`` (the tick in the callback), else ``rt.wake``."""
         keys, clock, rej = rt.keys, rt.cfg.clock, rt.rejects
         lead = a.leader
         wants_ref = mode in ("reference", "blend") and not a.leader_is_root
@@ -96,7 +134,7 @@ class Links:
         return cls(
             lead,
             robot_kinds(sc, lead),
-            transport.Latest(messages.decode_pose, clock.now, rt.wake, rej, keys.pose(lead)),
+            transport.Latest(messages.decode_pose, clock.now, hot or rt.wake, rej, keys.pose(lead)),
             transport.Latest(messages.decode_status, clock.now, None, rej, keys.status(lead)),
             transport.Latest(messages.decode_pose, clock.now, None, rej, keys.reference(lead)) if wants_ref else None,
             transport.Latest(messages.decode_pose, clock.now, None, rej, keys.pose(a.root)) if wants_root else None,
@@ -159,6 +197,7 @@ class Changes:
     tree: reconfig.Tree  # the tree the follower runs
     version: int = 0  # of ``tree``
     latest: transport.Latest | None = None
+    hot: HotWake | None = None  # what the new links' leader poses set
     pending: tuple[messages.FormationChange, reconfig.Tree, Links | None] | None = None
 
     def poll(self, core: FollowerCore, links: Links, session: Any, alive: transport.AliveWatch) -> None:
@@ -185,7 +224,7 @@ class Changes:
             rt.rejects(what, f"not a formation of this scenario: {e.reason}")
             return
         self.undeclare()  # a newer change replaces one not applied yet
-        nl = Links.of(self.sc, anchors_in(self.sc, new, self.name), core.mode, rt)
+        nl = Links.of(self.sc, anchors_in(self.sc, new, self.name), core.mode, rt, self.hot)
         if nl.names() == links.names():
             self.pending = (c, new, None)
         else:
@@ -231,13 +270,18 @@ def main(cfg: AgentConfig) -> int:
     react_ms: list[float] = []  # its arrival -> the cmd_vel put [ms]
     # Where the slot is placed (docs/chains.md): what the follower listens to for its place in the tree.
     core = build_follower(sc, name, 0.0, period)
-    links = Links.of(sc, anchors_in(sc, sc.tree, name), core.mode, rt)
     changes = Changes(sc, name, rt, sc.tree)
-    changes.latest = transport.Latest(
-        messages.decode_formation_change, clock.now, None, rej, reconfig.change_key(keys.ns)
+    changes.latest = transport.Latest(  # wakes the loop, which takes it (not the callbacks' ticks)
+        messages.decode_formation_change, clock.now, rt.wake, rej, reconfig.change_key(keys.ns)
     )
     # With the safety filter on, every other robot's pose too, read by the loop (docs/safety.md: the cost);
     # every one, its leader's too: a formation change may give it another leader.
+    # The tick runs in the Zenoh callback of a new leader pose when it is due (``HotWake``), else in this loop;
+    # ``lock`` keeps them one at a time, and the exit takes it to stop the callback's ticks before the zero commands.
+    lock = threading.Lock()
+    hot = HotWake(rt.wake)
+    links = Links.of(sc, anchors_in(sc, sc.tree, name), core.mode, rt, hot)
+    changes.hot = hot
     safe = sc.safety_of(name).enabled
     others = [r.name for r in sc.robots if r.name != name] if safe else []
     book = transport.PoseBook(keys, others, clock.now, rej)
@@ -254,6 +298,7 @@ def main(cfg: AgentConfig) -> int:
         form_pub = s.declare_publisher(keys.formation(name))
         st_pub = s.declare_publisher(keys.status(name))
         rt.on_exit(ExitStep.STOP_ROBOT, lambda: zero_commands(cmd_pub, clock, cmd_seq))
+        rt.on_exit(ExitStep.STOP_ROBOT, hot.close(lock))  # registered after: runs first (no tick after the zeros)
         rt.on_exit(
             ExitStep.FINAL_STATUS,
             lambda: st_pub.put(
@@ -287,16 +332,12 @@ def main(cfg: AgentConfig) -> int:
         clock.sleep_until(start)
         anchor: str | None = None  # the robot above that it follows while reattached
         seen = links.count(anchor)
-        while rt.check():
-            deadline = sched.deadline(new_pose=links.count(anchor) != seen)
-            if clock.now() < deadline:
-                clock.sleep_until(deadline, rt.wake)
-                rt.wake.clear()
-                continue  # woken by a pose, a signal or the deadline: decide again
-            if not rt.check():
-                break
+
+        def tick(now: float, deadline: float) -> None:
+            """One tick at ``now``, due at ``deadline`` [s since the epoch]; the caller holds ``lock``.  A formation
+            change (declaring and undeclaring subscribers) is taken by the loop only, never in a callback."""
+            nonlocal links, anchor, seen
             # ---- hot path: the new leader pose -> cmd_vel; nothing that can wait comes before the put
-            now = clock.now()
             if changes.pending is not None:
                 old = links
                 links = changes.due(now, core, links)
@@ -311,37 +352,63 @@ def main(cfg: AgentConfig) -> int:
                 if safe
                 else ()
             )
-            tick = core.step(
+            t = core.step(
                 now, lp, own.poll(), alive.has(links.leader, links.need),
                 upstream_ok(links.lstatus, now, status_timeout), neighbours=nbs,
                 ref=links.ref.value if links.ref is not None else None, root=top.value if top is not None else None,
                 above=[(ap.value, alive.has(a, k), upstream_ok(ast, now, status_timeout)) for a, ap, ast, k in links.above],
             )  # fmt: skip
-            if lp is None and tick.record is None:
-                tick = tick._replace(state=messages.WAITING)
+            if lp is None and t.record is None:
+                t = t._replace(state=messages.WAITING)
             if rt.run_stopped:
-                tick = stopped(tick, core)
-            cmd_pub.put(
-                messages.encode_cmd(tick.v, tick.w, ns(now), ns(lp.stamp) if lp is not None else None, cmd_seq())
-            )
+                t = stopped(t, core)
+            cmd_pub.put(messages.encode_cmd(t.v, t.w, ns(now), ns(lp.stamp) if lp is not None else None, cmd_seq()))
             # ---- after the put
-            r = core.reference() if tick.state == OK else None
+            r = core.reference() if t.state == OK else None
             if r is not None:
                 ref_pub.put(messages.encode_pose_stamped(r.t, r.x, r.y, r.theta, r.v, r.w, ns(now), ref_seq()))
-            rec = tick.record
+            rec = t.record
             now_anchor = rec.leader if rec is not None and REATTACHED in rec.note else None
             if now_anchor != anchor:
                 anchor = now_anchor
                 links.follow(anchor, rt.wake)
             _after_tick(lead, lp, fresh, clock.now(), hop_in_ms, react_ms)
-            if tick.record is not None:
-                form_pub.put(messages.encode_formation(tick.record, form_seq()))
-            sched.on_tick(now, deadline, fresh, lead.received, tick.state == OK)
-            if every.due(now, tick.state):
-                st = status(name, core.leader, start, now, tick, sched, rej.count)
+            if t.record is not None:
+                form_pub.put(messages.encode_formation(t.record, form_seq()))
+            sched.on_tick(now, deadline, fresh, lead.received, t.state == OK)
+            if every.due(now, t.state):
+                st = status(name, core.leader, start, now, t, sched, rej.count)
                 st_pub.put(messages.encode_status(st._replace(seq=st_seq())))
             book.refresh()  # the neighbours for the next tick (moved to its instant by their stamps)
-            changes.poll(core, links, s, alive)  # a formation change announced: ready its links
+
+        def on_pose() -> bool:
+            """In Zenoh's callback, right after a new leader pose is stored: the tick, when it is due now and no
+            other tick runs (no thread hand-off); False leaves it to the loop (due later, or busy)."""
+            if rt.stopping or not lock.acquire(blocking=False):
+                return False
+            try:
+                if not hot.on or changes.pending is not None:
+                    return False  # exiting, or a formation change to apply: the loop's
+                now = clock.now()
+                deadline = sched.deadline(new_pose=links.count(anchor) != seen)
+                if now < deadline:
+                    return False  # half a period since the last tick not yet passed: the loop waits for it
+                tick(now, deadline)
+                return True
+            finally:
+                lock.release()
+
+        hot.tick = on_pose
+        while rt.check():
+            with lock:
+                changes.poll(core, links, s, alive)  # a formation change announced: ready its links
+                deadline = sched.deadline(new_pose=links.count(anchor) != seen)
+                due = clock.now() >= deadline and rt.check()
+                if due:
+                    tick(clock.now(), deadline)  # the timer's tick, or a pose the callback left to the loop
+            if not due:
+                clock.sleep_until(deadline, rt.wake)
+                rt.wake.clear()  # woken by a pose, a signal or the deadline: decide again
         return 0
 
 
