@@ -71,12 +71,12 @@ def one(shape: str, n: int, duration: float, rate: float, recorder: bool) -> dic
                 "cpu_pct": round(100 * sum(s["cpu_frac"] for s in ss) / len(ss), 2),
                 "maxrss_mb": round(max(s["maxrss_mb"] for s in ss), 1),
             }
-    expected = 2 * n + 1 + (1 if recorder else 0)
+    expected = 2 * n + 2 + (1 if recorder else 0)  # n + 1 robots, their n + 1 controllers, the recorder
     r = {
         "shape": shape,
         "recorder": recorder,
         "followers": n,
-        "processes": expected + 1,  # the agents and fleet up
+        "processes": expected,  # the agents (fleet up itself is one more)
         "load1_before": round(load, 2),
         "fleet_up_exit": rc,
         "missed_frac": round(missed / max(ticks, 1), 5),
