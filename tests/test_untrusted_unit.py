@@ -238,6 +238,33 @@ def test_poses_of_neighbours_in_the_future_are_dropped():
     assert list(book.latest) == ["c"] and book.bad == 2
 
 
+def test_own_pose_read_at_the_tick_keeps_the_last_good_one_and_counts_the_bad():
+    """A controller's own pose (``transport.Newest``, polled at the tick, no callback): what does not decode, is
+    out of range or stamped in the future is counted and dropped, and the last good pose stays."""
+
+    class _Sub:
+        def __init__(self) -> None:
+            self.data: list[bytes] = []
+
+        def try_recv(self):
+            return _Sample(self.data.pop(0)) if self.data else None
+
+    own = transport.Newest(messages.decode_pose, lambda: NOW, transport.Rejects("test"), "fleet/f1/pose")
+    assert own.poll() is None  # not declared yet: nothing
+    sub = own._sub = _Sub()
+    good = messages.encode_pose_stamped(1.0, 2.0, 0.0, 0.0, 0.0, 0.0, round(NOW * 1e9))
+    sub.data.append(good)
+    assert own.poll().x == 2.0 and own.count == 1
+    for bad in (
+        b"not json",
+        messages.encode_pose_stamped(1.0, 1e308, 0.0, 0.0, 0.0, 0.0, round(NOW * 1e9)),
+        messages.encode_pose_stamped(1.0, 3.0, 0.0, 0.0, 0.0, 0.0, round((NOW + 9) * 1e9)),
+    ):
+        sub.data.append(bad)
+        assert own.poll().x == 2.0  # the last good pose
+    assert own.bad == 3 and own.rejects.count == 3 and own.count == 1
+
+
 def test_cmd_stamped_in_the_future_is_dropped_by_the_bridge_intake():
     from fleet.agents.mavlink_bridge import CommandIntake
 

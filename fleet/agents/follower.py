@@ -9,7 +9,10 @@ since the last tick (at once if the last tick had no new pose), or on a timer 2 
 after the last tick when no pose comes (so failsafes keep ticking; one period when not
 ``ok``).  A chain thus runs leaders first within one period, like the simulator, and the
 leader pose -> cmd_vel path waits on no timer: the command goes out before the tick's
-formation record, status and figures.  A tick more than half a period after its trigger
+formation record, status and figures.  The hot path has no thread hand-off: a new leader pose
+whose tick is due runs the tick in Zenoh's callback itself (``HotWake``); the loop runs the
+ticks the callback leaves (a pose within half a period of the last tick, one that comes while a
+tick runs, a formation change to apply) and the timer's, one lock keeping them one at a time.  A tick more than half a period after its trigger
 (the new leader pose, or the timer) is a missed deadline; a tick more than 1.5 periods
 after the previous one is a gap.  At exit (``Runtime.session``): zero commands, a
 ``stopped`` status, then the undeclares and the stats.
