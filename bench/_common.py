@@ -28,15 +28,21 @@ def machine() -> dict[str, object]:
 
 
 def run_up(
-    scenario: str | Path, duration: float, workdir: Path | None = None, extra: list[str] | None = None
+    scenario: str | Path,
+    duration: float,
+    workdir: Path | None = None,
+    extra: list[str] | None = None,
+    tree: Path = REPO,
 ) -> tuple[int, Path, list[dict]]:
-    """`fleet up` with --stats (and ``extra`` flags); returns (exit status, output folder, every agent's stats)."""
+    """`fleet up` with --stats (and ``extra`` flags) of the build in ``tree`` (this one by default: another runs
+    from its folder with PYTHONPATH set to it); returns (exit status, output folder, every agent's stats)."""
     work = Path(workdir or tempfile.mkdtemp(prefix="fleet-bench-"))
     out, stats = work / "up", work / "stats"
     p = subprocess.run(
         [sys.executable, "-m", "fleet.cli", "up", str(scenario), "--duration", str(duration), "--out", str(out),
          "--stats", str(stats), "--plain", *(extra or [])],
-        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=duration + 120,
+        cwd=tree, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=duration + 120,
+        env={**os.environ, "PYTHONPATH": str(tree)} if tree != REPO else None,
     )  # fmt: skip
     got = [json.loads(f.read_text()) for f in sorted(stats.glob("*.json"))]
     return p.returncode, out, got

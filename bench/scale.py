@@ -16,7 +16,8 @@ echelons behind the leader, a tree) and each N of ``--sizes`` (followers), runs 
 
 A size holds when `fleet up` exits 0, every agent reports, missed_frac < 1 % and every follower
 ticks at 98 % of the rate or more.  Each (shape, recorder) goes up the sizes until the first that
-fails.  Prints each run with the load average before it, then one JSON line last.
+fails.  With ``--before DIR`` (an older build's tree) each size also runs on that build, alternating
+which goes first, until both builds have failed.  Prints each run with the load average before it, then one JSON line last.
 """
 
 from __future__ import annotations
@@ -53,12 +54,12 @@ def rec_late(out: Path, rate: float) -> float | None:
     return round(late / total, 5) if total else None
 
 
-def one(shape: str, n: int, duration: float, rate: float, recorder: bool) -> dict:
+def one(shape: str, n: int, duration: float, rate: float, recorder: bool, tree: Path = REPO) -> dict:
     work = Path(tempfile.mkdtemp(prefix=f"fleet-scale-{shape}{n}-"))
     scn = work / f"{shape}{n + 1}.yaml"
     scn.write_text((chain_yaml if shape == "chain" else wedge_yaml)(n, rate, duration))
     load = os.getloadavg()[0]
-    rc, out, stats = run_up(scn, duration, work, [] if recorder else ["--no-recorder"])
+    rc, out, stats = run_up(scn, duration, work, [] if recorder else ["--no-recorder"], tree)
     fol = [s for s in stats if s["kind"] == "follower"]
     ticks = sum(s["ticks"] for s in fol)
     missed = sum(s["missed"] for s in fol)
@@ -73,6 +74,7 @@ def one(shape: str, n: int, duration: float, rate: float, recorder: bool) -> dic
             }
     expected = 2 * n + 2 + (1 if recorder else 0)  # n + 1 robots, their n + 1 controllers, the recorder
     r = {
+        "build": "this" if tree == REPO else str(tree),
         "shape": shape,
         "recorder": recorder,
         "followers": n,
@@ -103,22 +105,31 @@ def main() -> None:
     ap.add_argument("--recorder", choices=("on", "off", "both"), default="both")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--rate", type=float, default=50.0)
+    ap.add_argument("--before", default=None, help="an older build's tree: each size runs on both, alternating")
     a = ap.parse_args()
+    trees = [REPO] + ([Path(a.before).resolve()] if a.before else [])
     recs = {"on": [True], "off": [False], "both": [True, False]}[a.recorder]
     sizes = [int(x) for x in a.sizes.split(",")]
     best: dict[str, object] = {}
     runs = 0
     for shape in a.shapes.split(","):
         for recorder in recs:
-            key = f"{shape}_{'rec' if recorder else 'norec'}"
-            best[key] = None
-            for n in sizes:
-                r = one(shape, n, a.duration, a.rate, recorder)
-                runs += 1
-                print(json.dumps(r), flush=True)
-                if not r["holds"]:
+            live = list(trees)  # the builds still holding
+            for i, n in enumerate(sizes):
+                if not live:
                     break
-                best[key] = {k: r[k] for k in ("followers", "processes", "missed_frac", "rec_late_frac", "per_kind")}
+                for tree in live[i % len(live) :] + live[: i % len(live)]:  # alternating which goes first
+                    key = f"{shape}_{'rec' if recorder else 'norec'}" + ("" if tree == REPO else "_before")
+                    best.setdefault(key, None)
+                    r = one(shape, n, a.duration, a.rate, recorder, tree)
+                    runs += 1
+                    print(json.dumps(r), flush=True)
+                    if not r["holds"]:
+                        live.remove(tree)
+                        continue
+                    best[key] = {
+                        k: r[k] for k in ("followers", "processes", "missed_frac", "rec_late_frac", "per_kind")
+                    }
     print(json.dumps({"largest_holding": best, "sizes": sizes, "rate_hz": a.rate, "duration_s": a.duration,
                       "runs": runs, "load1_end": round(os.getloadavg()[0], 2), "machine": machine()}))  # fmt: skip
 
