@@ -163,12 +163,14 @@ def _settled(xs: list[float], rate: float) -> list[float]:
     return xs[int(rate) :]  # ~1 s of samples at the rate: the start-up
 
 
-def run_fleet(scenario: str, duration: float, probe_mode: str, work: Path, tree: Path = REPO) -> dict:
+def run_fleet(
+    scenario: str, duration: float, probe_mode: str, work: Path, tree: Path = REPO, extra: tuple[str, ...] = ()
+) -> dict:
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     up = subprocess.Popen(
         [sys.executable, "-m", "fleet.cli", "up", scenario, "--duration", str(duration), "--out", str(work / "up"),
-         "--stats", str(work / "stats"), "--plain", "--listen", ep],
+         "--stats", str(work / "stats"), "--plain", "--listen", ep, *extra],
         cwd=tree, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(tree)},
     )  # fmt: skip
     time.sleep(0.3)  # the router is up before the agents are
@@ -224,6 +226,7 @@ def main() -> None:
     ap.add_argument("--probe-mode", choices=("peer", "client"), default="peer", help="the outside probe's Zenoh mode")
     ap.add_argument("--scenario", default=str(REPO / "configs" / "chain5.yaml"))
     ap.add_argument("--no-bare", action="store_true", help="the fleet only (no baseline)")
+    ap.add_argument("--no-recorder", action="store_true", help="`fleet up --no-recorder` (what recording costs)")
     ap.add_argument(
         "--before", default=None, help="an older build's tree: its fleet runs too (`before`), in the same rotation"
     )
@@ -246,7 +249,7 @@ def main() -> None:
             else:
                 tree = Path(a.before).resolve() if what == "before" else REPO
                 scn = str(tree / Path(a.scenario).resolve().relative_to(REPO)) if what == "before" else a.scenario
-                got = run_fleet(scn, a.duration, a.probe_mode, wdir, tree)
+                got = run_fleet(scn, a.duration, a.probe_mode, wdir, tree, ("--no-recorder",) if a.no_recorder else ())
             r[what] = {"outside": _fig(got["outside"]), "robot": _fig(got["robot"]), "load1": round(load, 2)}
             if what != "bare":
                 r[what]["fleet_up_exit"] = got["fleet_up_exit"]  # type: ignore[index]
@@ -276,7 +279,7 @@ def main() -> None:
         for w in ("fleet", "before", "bare")
         if not (w == "bare" and a.no_bare) and not (w == "before" and not a.before)
     }
-    if not a.no_bare:
+    if not a.no_bare and rounds:
         for w in ("fleet", "before") if a.before else ("fleet",):
             summary[f"{w}/bare"] = {  # the median over the rounds of each round's ratio (the same load)
                 at: {
