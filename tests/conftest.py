@@ -45,7 +45,7 @@ FILE_TIERS = {
     "test_foxglove.py": "unit",
     "test_geo.py": "unit",
     "test_laws.py": "unit",
-    "test_layers.py": "unit",
+    "test_layers.py": "unit",  # (mixed) an agent process's imports: system
     "test_live_view.py": "system",
     "test_mavlink_emulator.py": "unit",  # (mixed) the emulator over TCP and as a process: system
     "test_mavlink_fleet.py": "system",

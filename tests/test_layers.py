@@ -59,3 +59,28 @@ def test_pure_modules_do_no_io(name):
 
 def test_no_top_level_agents_package():
     assert not (PKG.parent / "agents").exists()  # the name of a published package; ours live in fleet.agents
+
+
+def test_the_cli_knows_every_agent_kind():
+    from fleet.agents.common import KINDS
+    from fleet.cli import AGENT_KINDS
+
+    assert AGENT_KINDS == KINDS  # `fleet agent KIND` takes its own parser for exactly these
+
+
+@pytest.mark.system
+def test_an_agent_process_imports_no_numpy_report_or_mavlink():
+    """`fleet agent follower` (how fleet up starts an agent) loads only what it runs (docs/performance.md)."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys, runpy, atexit\n"
+        "heavy = ('numpy', 'matplotlib', 'pymavlink', 'fleet.report', 'fleet.record', 'fleet.rover_emulator')\n"
+        "import fleet.agents.follower, fleet.build, fleet.scenario\n"  # what the agent then runs
+        "atexit.register(lambda: print(sorted(m for m in heavy if m in sys.modules)))\n"
+        "sys.argv = ['fleet', 'agent', 'follower', '--help']\n"
+        "runpy.run_module('fleet.cli', run_name='__main__')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-300:] + out.stderr[-300:]
