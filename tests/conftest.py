@@ -47,7 +47,7 @@ FILE_TIERS = {
     "test_gcs_failsafe.py": "unit",
     "test_geo.py": "unit",
     "test_laws.py": "unit",
-    "test_layers.py": "unit",
+    "test_layers.py": "unit",  # (mixed) an agent process's imports: system
     "test_live_view.py": "system",
     "test_mavlink_failsafe.py": "system",
     "test_mavlink_emulator.py": "unit",  # (mixed) the emulator over TCP and as a process: system
