@@ -21,6 +21,7 @@ Read in ArduPilot's source (docs/sitl.md, "A rover whose bridge dies", quotes th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -67,7 +68,7 @@ def same_value(a: float, b: float) -> bool:
 def problems(values: dict[str, float | None], gcs_sysid_param: str | None, source_system: int) -> list[str]:
     """Why the rover's GCS failsafe would not stop it when this bridge (``source_system``) dies, from the
     values read (None: no answer).  Empty when it would: GCS id = ours, FS_GCS_ENABLE 1 or 2, FS_ACTION Hold
-    (or SmartRTL/RTL, which stop or return it: accepted, named)."""
+    (only Hold: RTL and SmartRTL drive it home by themselves)."""
     out: list[str] = []
     if gcs_sysid_param is None:
         out.append(f"neither {' nor '.join(GCS_SYSID_PARAMS)} could be read")
@@ -85,8 +86,11 @@ def problems(values: dict[str, float | None], gcs_sysid_param: str | None, sourc
     act = values.get("FS_ACTION")
     if act is None:
         out.append("FS_ACTION could not be read")
-    elif round(act) in (FS_ACTION_NOTHING, FS_ACTION_TERMINATE):
-        out.append(f"FS_ACTION is {round(act)} ({FS_ACTION_NAMES[round(act)]}), not 2 (Hold)")
+    elif not math.isfinite(act) or round(act) != FS_ACTION_HOLD:
+        # RTL and SmartRTL drive the rover home by themselves, through the formation and with no safety filter:
+        # only Hold stops it where it is.
+        name = FS_ACTION_NAMES.get(round(act), "unknown") if math.isfinite(act) else "not a number"
+        out.append(f"FS_ACTION is {act:g} ({name}), not 2 (Hold)")
     return out
 
 

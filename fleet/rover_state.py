@@ -140,6 +140,7 @@ class LinkState:
     own_change_at: float = -math.inf
     # parameter name -> (value, MAV_PARAM_TYPE, arrival time [s]) of its newest PARAM_VALUE
     params: dict[str, tuple[float, int, float]] = field(default_factory=dict)
+    params_rejected: int = 0  # PARAM_VALUEs whose value was not finite (dropped)
 
     # ------------------------------------------------------------------ inputs: messages
 
@@ -171,7 +172,11 @@ class LinkState:
                 self.acks[m.command] = (m.result, now)
             return NOTHING
         if mtype == "PARAM_VALUE":
-            self.params[param_name(m)] = (float(m.param_value), int(m.param_type), now)
+            value = float(m.param_value)
+            if not math.isfinite(value):  # a NaN or inf parameter is no value: dropped, counted, never used
+                self.params_rejected += 1
+                return NOTHING
+            self.params[param_name(m)] = (value, int(m.param_type), now)
             return NOTHING
         if mtype == "STATUSTEXT":
             text = mavproto.statustext_str(m)

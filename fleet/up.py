@@ -781,6 +781,8 @@ class _Supervisor:
 
     def restart(self, a: Agent, now: float, dead: list[Agent], note: Any) -> None:
         cmd = list(a.cmd)
+        if a.kind == "mavlink_bridge" and "--restarted" not in cmd:
+            cmd.append("--restarted")  # it takes back only a rover left as a bridge leaves it
         if a.kind == "sim_robot":
             pose = self.last_pose.get(self.f.keys.pose(a.name))
             try:

@@ -190,3 +190,49 @@ def test_problems_say_why_a_dead_bridge_would_leave_the_rover_unsupervised():
     assert unread == ["neither SYSID_MYGCS nor MAV_GCS_SYSID could be read", "FS_GCS_ENABLE could not be read"]
     # firmware before FS_GCS_TIMEOUT: Rover.cpp's fixed 2 s
     assert gcs_failsafe.stop_after_s({**good, "FS_GCS_TIMEOUT": None}) == 3.5
+
+
+def test_only_hold_counts_as_a_failsafe_that_stops_the_rover_where_it_is():
+    """RTL and SmartRTL drive the rover home by itself, through the formation: not a stop; nor is a NaN."""
+    good = {"SYSID_MYGCS": 245.0, "FS_GCS_ENABLE": 1.0, "FS_ACTION": 2.0, "FS_TIMEOUT": 1.5, "FS_GCS_TIMEOUT": 2.0}
+    assert problems({**good, "FS_ACTION": 1.0}, "SYSID_MYGCS", 245) == ["FS_ACTION is 1 (RTL), not 2 (Hold)"]
+    for action in (3.0, 4.0, 6.0):
+        assert problems({**good, "FS_ACTION": action}, "SYSID_MYGCS", 245)
+    assert problems({**good, "FS_ACTION": float("nan")}, "SYSID_MYGCS", 245) == [
+        "FS_ACTION is nan (not a number), not 2 (Hold)"
+    ]
+
+
+def test_a_non_finite_parameter_value_is_dropped_and_counted_not_stored():
+    from fleet.rover_state import LinkState
+
+    s = LinkState("tcp:rover", 245, target_system=1, target_component=1)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def param_value(value: float):  # as the rover sends it: packed by system 1, decoded by the bridge
+        m = mav.param_value_encode(b"FS_ACTION", value, mavlink.MAV_PARAM_TYPE_INT8, 3, 1)
+        return mavlink.MAVLink(None).decode(bytearray(m.pack(mav)))
+
+    for value in (float("nan"), float("inf")):
+        s.on_message(param_value(value), 1.0)
+    assert "FS_ACTION" not in s.params and s.params_rejected == 2
+    s.on_message(param_value(2.0), 2.0)
+    assert s.params["FS_ACTION"][0] == 2.0
+
+
+@pytest.mark.parametrize(
+    "mode, armed, verdict",
+    [
+        (GUIDED, True, "take_back"),  # as the dead bridge left it (its GUIDED timeout stopped the motors)
+        (HOLD, True, "take_back"),  # its GCS failsafe, or the dead bridge's own stop
+        (GUIDED, False, "stand_down"),  # disarmed: someone did it, or it rebooted
+        (HOLD, False, "stand_down"),
+        (MANUAL, True, "stand_down"),  # a person at the RC or a GCS has it
+        (ROVER_MODES["RTL"], True, "stand_down"),
+    ],
+)
+def test_a_restarted_bridge_takes_back_only_a_rover_left_as_a_bridge_leaves_it(mode, armed, verdict):
+    from fleet.agents.mavlink_bridge import restart_verdict
+    from fleet.mavlink_link import LinkSnapshot
+
+    assert restart_verdict(LinkSnapshot(mode, armed, False, False, False)) == verdict

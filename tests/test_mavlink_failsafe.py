@@ -335,3 +335,53 @@ def test_bridge_sets_the_gcs_id_by_its_newer_name_on_newer_firmware(tmp_path):
     assert list(dict.fromkeys(reads))[:2] == ["SYSID_MYGCS", "MAV_GCS_SYSID"]  # the old name first, unanswered
     sets = {r["fields"]["param_id"]: r["fields"]["param_value"] for r in recs if r["type"] == "PARAM_SET"}
     assert sets == {"MAV_GCS_SYSID": BRIDGE, "FS_GCS_ENABLE": 1.0, "FS_ACTION": 2.0, "FS_GCS_TIMEOUT": GCS_TIMEOUT_S}
+
+
+def test_a_restarted_bridge_leaves_alone_a_rover_someone_else_has(tmp_path):
+    """`fleet up` restarts a dead bridge with --restarted: a rover found disarmed (here: a fresh one, as after a
+    person disarmed it or a reboot) is someone else's, and the new bridge neither arms it nor changes its mode;
+    it says so and exits 0, so it is not restarted again."""
+    port = transport.free_port()
+    rec = tmp_path / "rec.jsonl"
+    emu = subprocess.Popen(
+        [
+            *(*FLEET, "agent", "mavlink-rover-emulator", "--port", str(port), f"--home={HOMES['fs']}"),
+            *("--ekf-delay", "0", "--record", str(rec)),
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        ready, _, _ = select.select([emu.stdout], [], [], 30.0)
+        assert ready and emu.stdout.readline().startswith(b"listening")
+        scn = tmp_path / "one.yaml"
+        scn.write_text(SCENARIO.format(bridge=BRIDGE, gcs_timeout=GCS_TIMEOUT_S, port_fs=port, port_nofs=port + 1))
+        b = spawn(
+            [
+                *("agent", "mavlink_bridge", "--scenario", str(scn), "--name", "nofs"),
+                *("--url", f"tcp:127.0.0.1:{port}", "--restarted"),
+                *("--listen", f"tcp/127.0.0.1:{transport.free_port()}", "--start-at", str(time.time() + 300)),
+            ],
+            log=tmp_path / "bridge.log",
+        )
+        try:
+            rc = b.wait(120)
+        finally:
+            if b.poll() is None:
+                b.kill()
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        emu.wait(10)
+    log_text = (tmp_path / "bridge.log").read_text(errors="replace")
+    assert rc == 0, log_text
+    assert "restarted: the rover is in" in log_text and "will not take it back" in log_text
+    commands = [r for r in _records(rec) if r["type"] in ("COMMAND_LONG", "SET_MODE", "SET_POSITION_TARGET_LOCAL_NED")]
+    moved = [
+        r
+        for r in commands
+        if r["type"] != "COMMAND_LONG"
+        or r["fields"]["command"] in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+    ]
+    assert moved == []  # no mode change, no arming, no target: only what it reads

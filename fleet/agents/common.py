@@ -77,6 +77,9 @@ class AgentConfig:
     out: Path | None = None
     url: str | None = None  # mavlink_bridge: the rover's URL, overriding the scenario's (compose, other hosts)
     configure_failsafe: bool = False  # mavlink_bridge: --configure-failsafe (or the scenario's field)
+    # mavlink_bridge started again by `fleet up` after its predecessor died (--restarted): it takes back only a
+    # rover left as a bridge leaves it (armed, GUIDED or HOLD); any other is someone else's
+    restarted: bool = False
     clock: Clock = field(default_factory=WallClock)
     host: str = "127.0.0.1"
     port: int = 8765
@@ -379,6 +382,12 @@ def add_args(p: argparse.ArgumentParser) -> None:
         "FS_GCS_TIMEOUT) at start, as mavlink.configure_failsafe: true does; it changes the autopilot's parameters",
     )
     p.add_argument(
+        "--restarted",
+        action="store_true",
+        help="mavlink_bridge: started by fleet up after the bridge before it died: a rover found disarmed or in "
+        "another mode than GUIDED or HOLD has been taken over, and the bridge leaves it alone (exit 0)",
+    )
+    p.add_argument(
         "--resume-pose",
         default=None,
         metavar="X,Y,THETA",
@@ -442,6 +451,9 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
     configure_failsafe = bool(getattr(a, "configure_failsafe", False))
     if configure_failsafe and kind != "mavlink_bridge":
         raise ValueError("--configure-failsafe applies only to mavlink_bridge")
+    restarted = bool(getattr(a, "restarted", False))
+    if restarted and kind != "mavlink_bridge":
+        raise ValueError("--restarted applies only to mavlink_bridge")
     return AgentConfig(
         kind=kind,
         scenario=sc,
@@ -456,6 +468,7 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
         port=a.port,
         url=url,
         configure_failsafe=configure_failsafe,
+        restarted=restarted,
         run_id=run_id,
         resume=_resume_pose(getattr(a, "resume_pose", None), kind),
     )

@@ -100,6 +100,7 @@ class BridgeSettings:
     status_rate_hz: float
     configure_failsafe: bool = False
     gcs_failsafe_timeout_s: float = 2.0
+    restarted: bool = False  # started again by `fleet up` after the bridge before it died
 
     @classmethod
     def from_config(cls, ac: AgentConfig) -> BridgeSettings:
@@ -134,6 +135,7 @@ class BridgeSettings:
             status_rate_hz=fc.status_rate_hz,
             configure_failsafe=m.configure_failsafe or ac.configure_failsafe,
             gcs_failsafe_timeout_s=m.gcs_failsafe_timeout,
+            restarted=ac.restarted,
         )
 
 
@@ -223,6 +225,14 @@ def resume_verdict(s: LinkSnapshot) -> str:
     if s.mode != HOLD or not s.armed:
         return "stand_down"
     return "guided"
+
+
+def restart_verdict(s: LinkSnapshot) -> str:
+    """A bridge restarted after its predecessor died finds the rover: ``take_back`` when it is as a bridge
+    leaves it (armed, in GUIDED, or in HOLD: its GCS failsafe, or the predecessor's stop), else
+    ``stand_down``: disarmed or in another mode, someone (a GCS, the RC, a reboot) has it, and a supervisor's
+    automatic restart must not take it back from them."""
+    return "take_back" if s.armed and s.mode in (GUIDED, HOLD) else "stand_down"
 
 
 def stand_down_text(s: LinkSnapshot) -> str:
@@ -430,6 +440,17 @@ class _Bridge:
         status.set("connecting", bs.url)
         link = self.link = _connect(self._make_link, bs.connect_timeout_s, self.rt, status)
         status.set("connected", f"sys {link.target_system} on {bs.url}", link)
+        if bs.restarted and restart_verdict(s := link.snapshot()) == "stand_down":
+            link.stand_down()
+            self.stats["takeovers"] += 1
+            status.set(
+                "takeover",
+                f"restarted: the rover is in {mode_name(s.mode or 0)}{'' if s.armed else ', disarmed'}, not as "
+                "the bridge before this one left it; someone else has it: the bridge will not take it back",
+                link,
+                warn=True,
+            )
+            raise _Leave
         self._hold_first(link)
         link.request_streams(bs.stream_rate_hz)
         self._gcs_failsafe(link)
