@@ -650,7 +650,7 @@ def _run(f: _Fleet, recorder: bool) -> int:
                 flush=True,
             )
             dead: list[Agent] = []  # died mid-run and not (yet) restarted
-            sup = _Supervisor(f, agents_pub, run_id, start, last_pose)
+            sup = _Supervisor(f, agents_pub, run_id, start, last_pose, duration)
             next_start = time.time() + 0.5
             with Display(followers, duration, tty) as disp:
                 while not stop.is_set():
@@ -745,8 +745,21 @@ class _Supervisor:
     ``fleet.supervise.decide`` says, or gives up on it in one line.  Nothing is restarted once the run stops:
     the main loop no longer calls ``tick`` then."""
 
-    def __init__(self, f: _Fleet, pub: Any, run_id: str, start: float, last_pose: dict[str, bytes]) -> None:
+    # [s] no restart this close to the run's end: the new process would get its SIGTERM before its signal
+    # handlers are in (a death, exit 1) or be killed while still starting; the run is ending anyway.
+    NO_RESTART_BEFORE_END_S = 1.0
+
+    def __init__(
+        self,
+        f: _Fleet,
+        pub: Any,
+        run_id: str,
+        start: float,
+        last_pose: dict[str, bytes],
+        duration: float = float("inf"),
+    ) -> None:
         self.f, self.pub, self.run_id, self.start, self.last_pose = f, pub, run_id, start, last_pose
+        self.end = start + duration
 
     def event(self, a: Agent, event: str, now: float, rc: int | None = None, text: str = "") -> None:
         code, sig = _exit_parts(rc) if rc is not None else (None, None)
@@ -776,7 +789,7 @@ class _Supervisor:
                     a.gave_up = True
                     self.event(a, "gave_up", now, rc, d.why)
                     note(f"fleet up: gave up on agent {a.label}: {d.why}; robot {a.name} stays stopped")
-            if a.restart_at is not None and now >= a.restart_at:
+            if a.restart_at is not None and now >= a.restart_at and now < self.end - self.NO_RESTART_BEFORE_END_S:
                 self.restart(a, now, dead, note)
 
     def restart(self, a: Agent, now: float, dead: list[Agent], note: Any) -> None:

@@ -484,6 +484,12 @@ class _Bridge:
             link.set_mode(HOLD)
             self.stats["hold_first"] = True
 
+    def _still_wanted(self) -> None:
+        """Between the start-up's slow steps (a parameter read waits up to its timeout): leave at once on a
+        signal or the run's stop, so a stop during the start-up is not a hung agent."""
+        if not self.rt.check():
+            raise _Leave
+
     def _gcs_failsafe(self, link: RoverLink) -> None:
         """Read the rover's GCS failsafe parameters; with ``configure_failsafe`` set them (GCS id = our system
         id, FS_GCS_ENABLE 1, FS_ACTION Hold, FS_GCS_TIMEOUT) and read each back (``FailsafeRefused`` if one is
@@ -493,12 +499,14 @@ class _Bridge:
         types: dict[str, int] = {}
         gcs_param = None
         for name in gcs_failsafe.GCS_SYSID_PARAMS:  # SYSID_MYGCS (Rover 4.5/4.6), else MAV_GCS_SYSID (newer)
+            self._still_wanted()
             r = link.read_param(name)
             if r is not None:
                 gcs_param = name
                 values[name], types[name] = r
                 break
         for name in ("FS_GCS_ENABLE", "FS_ACTION", "FS_TIMEOUT", "FS_GCS_TIMEOUT"):
+            self._still_wanted()
             r = link.read_param(name)
             values[name] = None if r is None else r[0]
             if r is not None:
