@@ -332,23 +332,21 @@ class FollowerCore:
         pr = self.predictor
         now_xy = None  # the poses at ``now`` when the law acts on predicted ones (for the record, the reference)
         off_now = off
+        cur = own_xyt  # the robot as it is now: the safety filter's pose (the barrier is about the present gap)
         if pr is not None and state == OK and tr is None:
             # The command given now takes effect over the dead time and the lag: act on the state then (the own
             # robot by its model and the commands already sent, the leader along its arc, the slot at t + h).
-            now_xy = (xl, yl, thl, own_xyt)
+            now_xy = (xl, yl, thl, cur)
             h = pr.horizon
             px, py, pth, _, _ = pr.predict(now, own_xyt[0], own_xyt[1], own_xyt[2], own.v, own.w)
             own_xyt = (px, py, pth)
             xl, yl, thl = unicycle_step(xl, yl, thl, leader.v, leader.w, h)
             off = off_p.at(t + h)
-        # the safety filter acts on the robot as it is now (the barrier is about the present gap)
-        sxy = None if now_xy is None else now_xy[3]
-        so = own_xyt if sxy is None else sxy
-        nbs = nearby(sp, now, so[0], so[1], neighbours) if sp is not None else []
+        nbs = nearby(sp, now, cur[0], cur[1], neighbours) if sp is not None else []
         st = control_step(
             ScalarOps, law, self.limits, off,
             (xl, yl, math.sin(thl), math.cos(thl), thl, leader.v, leader.w), own_xyt,
-            self.v_prev, self.w_prev, dt, sp, nbs, safe_own=sxy,
+            self.v_prev, self.w_prev, dt, sp, nbs, safe_own=cur,
         )  # fmt: skip
         v, w = (st.v, st.w) if state == OK else (0.0, 0.0)  # a failsafe stop ignores rate limits
         self.v_prev, self.w_prev = v, w

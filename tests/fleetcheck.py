@@ -12,6 +12,7 @@ import collections
 import contextlib
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -33,6 +34,27 @@ def spawn(args: list[str], log: Path | None = None, **kw) -> subprocess.Popen:
     return subprocess.Popen(
         [*FLEET, *args], cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, **kw
     )
+
+
+def start_emulator(
+    port: int, *flags: str, log: Path | None = None, env: dict[str, str] | None = None, expect: str = "listening"
+) -> subprocess.Popen:
+    """`fleet agent mavlink-rover-emulator --port PORT FLAGS...` as a process (its stderr to ``log``), returned
+    once its first line (``listening ...``, which says its port and signing) holds ``expect``."""
+    p = subprocess.Popen(
+        [*FLEET, "agent", "mavlink-rover-emulator", "--port", str(port), *flags],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=open(log, "wb") if log is not None else subprocess.DEVNULL,  # noqa: SIM115 - handed to the child
+        start_new_session=True,
+    )
+    ready, _, _ = select.select([p.stdout], [], [], 30.0)
+    line = p.stdout.readline().decode() if ready else ""
+    if expect not in line:
+        p.kill()
+        raise AssertionError(f"emulator on {port} did not start ({expect!r} not in its first line): {line!r}")
+    return p
 
 
 def kill_tree(p: subprocess.Popen, out: Path | None = None) -> None:

@@ -16,7 +16,6 @@ import contextlib
 import json
 import math
 import os
-import select
 import signal
 import subprocess
 import threading
@@ -24,7 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
-from fleetcheck import FLEET, REPO, kill_tree, spawn, wait_file
+from fleetcheck import kill_tree, spawn, start_emulator, wait_file
 from mav_helpers import wait_for
 
 from fleet import mavproto, transport
@@ -61,20 +60,19 @@ SYSIDS = {"fs": 1, "nofs": 2}
 
 
 def _emulator(port: int, home: str, sysid: int, rec: Path, log: Path) -> subprocess.Popen:
-    p = subprocess.Popen(
-        [
-            *(*FLEET, "agent", "mavlink-rover-emulator", "--port", str(port), f"--home={home}", "--heading", "90"),
-            *("--sysid", str(sysid), "--ekf-delay", "0", "--record", str(rec)),
-        ],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=open(log, "wb"),  # noqa: SIM115 - handed to the child
-        start_new_session=True,
+    return start_emulator(
+        port,
+        f"--home={home}",
+        "--heading",
+        "90",
+        "--sysid",
+        str(sysid),
+        "--ekf-delay",
+        "0",
+        "--record",
+        str(rec),
+        log=log,
     )
-    ready, _, _ = select.select([p.stdout], [], [], 30.0)
-    line = p.stdout.readline().decode() if ready else ""
-    assert line.startswith("listening"), f"emulator on {port} did not start: {line!r}"
-    return p
 
 
 class Watch:
@@ -281,28 +279,15 @@ def test_bridge_sets_the_gcs_id_by_its_newer_name_on_newer_firmware(tmp_path):
     """ArduPilot 4.7 names the GCS id MAV_GCS_SYSID: no answer to SYSID_MYGCS, so the bridge uses that."""
     port = transport.free_port()
     rec = tmp_path / "rec.jsonl"
-    emu = subprocess.Popen(
-        [
-            *(
-                *FLEET,
-                "agent",
-                "mavlink-rover-emulator",
-                "--port",
-                str(port),
-                f"--home={HOMES['fs']}",
-                "--ekf-delay",
-                "0",
-            ),
-            *("--record", str(rec), "--gcs-sysid-param", "MAV_GCS_SYSID"),
-        ],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
+    emu = start_emulator(
+        port,
+        f"--home={HOMES['fs']}",
+        "--ekf-delay",
+        "0",
+        *("--record", str(rec)),
+        *("--gcs-sysid-param", "MAV_GCS_SYSID"),
     )
     try:
-        ready, _, _ = select.select([emu.stdout], [], [], 30.0)
-        assert ready and emu.stdout.readline().startswith(b"listening")
         scn = tmp_path / "one.yaml"
         scn.write_text(SCENARIO.format(bridge=BRIDGE, gcs_timeout=GCS_TIMEOUT_S, port_fs=port, port_nofs=port + 1))
         b = spawn(
@@ -343,19 +328,8 @@ def test_a_restarted_bridge_leaves_alone_a_rover_someone_else_has(tmp_path):
     it says so and exits 0, so it is not restarted again."""
     port = transport.free_port()
     rec = tmp_path / "rec.jsonl"
-    emu = subprocess.Popen(
-        [
-            *(*FLEET, "agent", "mavlink-rover-emulator", "--port", str(port), f"--home={HOMES['fs']}"),
-            *("--ekf-delay", "0", "--record", str(rec)),
-        ],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
+    emu = start_emulator(port, f"--home={HOMES['fs']}", "--ekf-delay", "0", "--record", str(rec))
     try:
-        ready, _, _ = select.select([emu.stdout], [], [], 30.0)
-        assert ready and emu.stdout.readline().startswith(b"listening")
         scn = tmp_path / "one.yaml"
         scn.write_text(SCENARIO.format(bridge=BRIDGE, gcs_timeout=GCS_TIMEOUT_S, port_fs=port, port_nofs=port + 1))
         b = spawn(

@@ -16,7 +16,6 @@ import collections
 import json
 import math
 import os
-import select
 import signal
 import subprocess
 import time
@@ -25,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from fleetcheck import FLEET, REPO, dist_from_poses, kill_tree, spawn, tail_from_poses, wait_file
+from fleetcheck import FLEET, REPO, dist_from_poses, kill_tree, spawn, start_emulator, tail_from_poses, wait_file
 
 from fleet import build, dynamics, geo, record, scenario, transport
 from fleet.mavproto import GUIDED, HOLD, MANUAL, mavlink
@@ -40,22 +39,13 @@ UP_SLACK_S = 60.0
 def _emulator(
     port: int, home: geo.Geodetic, heading_deg: float, sysid: int, log: Path, dyn: str | None = None
 ) -> subprocess.Popen:
-    p = subprocess.Popen(
-        [
-            *FLEET,
-            *("agent", "mavlink-rover-emulator", "--port", str(port), "--ekf-delay", "1", "--sysid", str(sysid)),
-            *(f"--home={home.lat_deg:.8f},{home.lon_deg:.8f},{home.alt_m:g}", "--heading", f"{heading_deg:.4f}"),
-            *(("--dynamics", dyn) if dyn else ()),  # the rover's response, as the scenario's dynamics: says
-        ],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=open(log, "wb"),  # noqa: SIM115 - handed to the child
-        start_new_session=True,
+    return start_emulator(
+        port,
+        *("--ekf-delay", "1", "--sysid", str(sysid)),
+        *(f"--home={home.lat_deg:.8f},{home.lon_deg:.8f},{home.alt_m:g}", "--heading", f"{heading_deg:.4f}"),
+        *(("--dynamics", dyn) if dyn else ()),  # the rover's response, as the scenario's dynamics: says
+        log=log,
     )
-    ready, _, _ = select.select([p.stdout], [], [], 30.0)
-    line = p.stdout.readline().decode() if ready else ""
-    assert line.startswith("listening"), f"emulator on {port} did not start: {line!r}"
-    return p
 
 
 def gcs_sets_mode(port: int, sysid: int, custom_mode: int) -> int:

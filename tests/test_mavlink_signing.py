@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import select
 import signal
 import subprocess
 import threading
@@ -21,7 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from fleetcheck import FLEET, REPO, kill_tree, spawn
+from fleetcheck import FLEET, REPO, kill_tree, spawn, start_emulator
 from pymavlink import mavutil
 
 from fleet import mavproto, record, transport
@@ -51,21 +50,14 @@ robots:
 def _signing_emulator(tmp: Path, env: dict[str, str]) -> Iterator[int]:
     """A signing emulator process (key from KEY_VAR in ``env``) on a free port; yields the port."""
     port = transport.free_port()
-    p = subprocess.Popen(
-        [
-            *(*FLEET, "agent", "mavlink-rover-emulator", "--port", str(port), "--home=47.397742,8.545594,488"),
-            *("--heading", "90", "--ekf-delay", "0.5", "--signing-key-env", KEY_VAR),
-        ],
-        cwd=REPO,
+    p = start_emulator(
+        port,
+        *("--home=47.397742,8.545594,488", "--heading", "90", "--ekf-delay", "0.5", "--signing-key-env", KEY_VAR),
+        log=tmp / f"emu{port}.log",
         env=env,
-        stdout=subprocess.PIPE,
-        stderr=open(tmp / f"emu{port}.log", "wb"),  # noqa: SIM115 - handed to the child
-        start_new_session=True,
+        expect="signing=on",
     )
     try:
-        ready, _, _ = select.select([p.stdout], [], [], 30.0)
-        line = p.stdout.readline().decode() if ready else ""
-        assert "signing=on" in line, line
         yield port
     finally:
         p.send_signal(signal.SIGTERM)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import select
 import signal
 import socket
 import subprocess
@@ -26,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fleetcheck import FLEET, REPO, kill_tree, spawn, wait_file, wait_recorded
+from fleetcheck import FLEET, REPO, kill_tree, spawn, start_emulator, wait_file, wait_recorded
 
 from fleet import geo, record, report, transport
 from fleet.mavproto import GUIDED, HOLD, mavlink
@@ -86,22 +85,13 @@ def _scenario(tmp: Path, url: str, duration: float = DURATION_S, connect_timeout
 
 
 def _emulator(port: int, log: Path) -> subprocess.Popen:
-    p = subprocess.Popen(
-        [
-            *FLEET,
-            *("agent", "mavlink-rover-emulator", "--port", str(port), "--ekf-delay", "0.5", "--sysid", "1"),
-            *("--record", str(log.with_suffix(".jsonl"))),  # what each bridge sent, in order
-            *(f"--home={ORIGIN.lat_deg:.8f},{ORIGIN.lon_deg:.8f},{ORIGIN.alt_m:g}", "--heading", "90"),
-        ],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=open(log, "wb"),  # noqa: SIM115 - handed to the child
-        start_new_session=True,
+    return start_emulator(
+        port,
+        *("--ekf-delay", "0.5", "--sysid", "1"),
+        *("--record", str(log.with_suffix(".jsonl"))),  # what each bridge sent, in order
+        *(f"--home={ORIGIN.lat_deg:.8f},{ORIGIN.lon_deg:.8f},{ORIGIN.alt_m:g}", "--heading", "90"),
+        log=log,
     )
-    ready, _, _ = select.select([p.stdout], [], [], 30.0)
-    line = p.stdout.readline().decode() if ready else ""
-    assert line.startswith("listening"), f"emulator on {port} did not start: {line!r}"
-    return p
 
 
 def _emu_records(path: Path) -> list[dict]:
