@@ -82,7 +82,7 @@ def grants(sc: Any) -> list[Grant]:
         out.append(
             Grant(
                 cn_of(name, robot_kind),
-                put=(f"{ns}/{name}/pose", f"{ns}/{name}/status/robot"),
+                put=(f"{ns}/{name}/pose", f"{ns}/{name}/beacon", f"{ns}/{name}/status/robot"),
                 subscribe=(f"{ns}/{name}/cmd_vel", f"{ns}/{RUN}/**"),
                 token=(f"{ns}/{name}/alive/{robot_kind}",),
             )

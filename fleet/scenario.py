@@ -584,6 +584,12 @@ class FleetCfg(_Strict):
         True, strict=True, description="extrapolate poses to the control instant from their timestamp, v and w"
     )
     status_rate_hz: PosNum = Field(5.0, le=100.0, description="status messages per second [Hz]")
+    neighbour_rate_hz: PosNum = Field(
+        10.0,
+        le=2000.0,
+        description="how often each robot's pose goes to the other robots' safety filters (its beacon) [Hz]; at "
+        'robot_rate_hz or above, the filters read the full-rate poses (docs/safety.md, "Neighbours\' poses")',
+    )
     zenoh_config: str | None = Field(
         None,
         min_length=1,
@@ -594,6 +600,22 @@ class FleetCfg(_Strict):
     restart: RestartCfg = Field(
         default_factory=RestartCfg, description="fleet up: what it does when a robot's agent dies mid-run"
     )
+
+    @model_validator(mode="after")
+    def _neighbour_rate(self) -> FleetCfg:
+        # A neighbour's pose is "fresh" (moved along its arc to the control instant, not grown) while it is younger
+        # than stale_after: the beacon must come at least twice in that time, so one lost beacon is no stale pose.
+        if 2.0 / self.neighbour_rate_hz > self.stale_after:
+            raise ValueError(
+                f"neighbour_rate_hz {self.neighbour_rate_hz:g} is too slow for stale_after {self.stale_after:g} s: "
+                f"a neighbour's pose must come at least twice within stale_after (at least {2.0 / self.stale_after:g} Hz)"
+            )
+        return self
+
+    @property
+    def beacon_period(self) -> float | None:
+        """[s] between a robot's beacons (``Keys.beacon``), or None: the safety filters read the full-rate poses."""
+        return None if self.neighbour_rate_hz >= self.robot_rate_hz else 1.0 / self.neighbour_rate_hz
 
 
 class MeasurementCfg(_Strict):

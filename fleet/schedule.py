@@ -30,6 +30,9 @@ Every instant is passed in [s since the Unix epoch, as ``Clock.now()``]; periods
 skips the slots it overran, each counted as missed, so the leader never bursts to catch up.
 
 ``StatusEvery``: a status goes out on every change of state and at least once a period.
+
+``Every``: the first of a stream's events at or after each instant of a grid ``t0 + k * period``
+(a robot's beacon, ``Keys.beacon``, from its poses): the rate of the grid, whatever the stream's.
 """
 
 from __future__ import annotations
@@ -163,4 +166,23 @@ class StatusEvery:
         if state == self.state and now < self.next:
             return False
         self.state, self.next = state, now + self.period
+        return True
+
+
+@dataclass
+class Every:
+    """True for the first call at or after each instant of the grid ``t0 + k * period`` [s], ``t0`` the first call.
+
+    A grid, not "``period`` since the last true": events that come a little late (a pose after its robot's tick)
+    keep the rate at 1 / ``period``, never one event in two.  After a pause longer than a period the grid starts
+    again at that call, so it never bursts to catch up.
+    """
+
+    period: float
+    next: float = -math.inf  # [s since the epoch]
+
+    def due(self, now: float) -> bool:
+        if now < self.next:
+            return False
+        self.next = now + self.period if now - self.next >= self.period else self.next + self.period
         return True

@@ -58,6 +58,11 @@ class Keys:
     def status(self, robot: str) -> str:
         return f"{self.ns}/{robot}/status"
 
+    def beacon(self, robot: str) -> str:
+        """A robot's pose at ``fleet.neighbour_rate_hz`` (the same payload as ``pose``): the other robots' safety
+        filters read this, not the full-rate pose, so the fleet's pose traffic grows as N^2 times the beacon rate."""
+        return f"{self.ns}/{robot}/beacon"
+
     def reference(self, robot: str) -> str:
         """A follower's reference: its slot as a unicycle state (``fleet.chain.slot_of``), a pose payload."""
         return f"{self.ns}/{robot}/reference"
@@ -493,14 +498,38 @@ class Newest:
             self.rejects(self.what, why)
 
 
+class PoseOut:
+    """A robot agent's pose publisher: every pose on ``Keys.pose`` (its controller, its followers, the recorder) and,
+    with a ``beacon_period`` [s] (``FleetCfg.beacon_period``), the same payload on ``Keys.beacon`` at that period
+    (``schedule.Every`` over the instants ``now`` [s since the epoch] it is given) for the other robots' safety
+    filters (``PoseBook``).  ``last=True`` (a final pose at rest) goes on both, due or not."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, robot: str, beacon_period: float | None) -> None:
+        from fleet.schedule import Every
+
+        self.pub = session.declare_publisher(keys.pose(robot), express=True)
+        self.beacon = None if beacon_period is None else session.declare_publisher(keys.beacon(robot), express=True)
+        self.gate = Every(beacon_period or 0.0)
+        self.beacons = 0
+
+    def put(self, payload: bytes, now: float, last: bool = False) -> None:
+        self.pub.put(payload)  # first: the robot's own controller and its followers wait on this one
+        if self.beacon is not None and (self.gate.due(now) or last):
+            self.beacon.put(payload)
+            self.beacons += 1
+
+
 class PoseBook:
     """Every other robot's newest pose (the safety filter's neighbours), without a Python callback per message.
 
-    One subscriber per robot of the scenario (but the ones the agent already follows), each with a
+    One subscriber per robot of the scenario, on its beacon (``Keys.beacon``: its pose at
+    ``fleet.neighbour_rate_hz``, 10 Hz by default; ``beacons=False``: its full-rate pose), each with a
     ``RingChannel(1)``: zenoh keeps the newest sample in Rust, and ``refresh`` (called by the agent's
-    own loop, after its command is out) takes and decodes what is new.  At 20 robots and 50 Hz a
-    callback per message would hand 1,000 samples a second per controller to Python threads; this
-    decodes at most one per robot per tick.  A payload that does not decode, or stamped in the future
+    own loop, after its command is out) takes and decodes what is new.  Every controller hears every
+    robot, so this traffic grows as N^2: at 21 robots and 50 Hz full-rate poses were 22,000 deliveries
+    a second (each a wake-up of a Zenoh thread in some process), the 10 Hz beacons 4,400.  The filter
+    moves each pose along its arc to the control instant by its stamp (``safety.neighbour_from_pose``),
+    so a beacon's age costs the extrapolation's error, not the distance driven since.  A payload that does not decode, or stamped in the future
     (as ``Latest``; needs ``clock_now``), is counted in ``bad`` (and ``rejects``, when given).
     """
 
@@ -510,9 +539,12 @@ class PoseBook:
         robots: Iterable[str],
         clock_now: Callable[[], float] | None = None,
         rejects: Rejects | None = None,
+        beacons: bool = True,
     ) -> None:
         self.keys = keys
         self.robots = tuple(robots)
+        # the robots' beacons (``Keys.beacon``: ``fleet.neighbour_rate_hz``), or with beacons=False their full-rate poses
+        self.key_of = keys.beacon if beacons else keys.pose
         self.subs: list[Any] = []
         self.latest: dict[str, Any] = {}
         self.bad = 0
@@ -522,7 +554,7 @@ class PoseBook:
     def declare(self, session: zenoh.Session) -> list[Any]:
         """Declare the subscribers (returns them, for undeclaring)."""
         self.subs = [
-            (r, session.declare_subscriber(self.keys.pose(r), zenoh.handlers.RingChannel(1))) for r in self.robots
+            (r, session.declare_subscriber(self.key_of(r), zenoh.handlers.RingChannel(1))) for r in self.robots
         ]
         return [s for _, s in self.subs]
 
@@ -546,7 +578,7 @@ class PoseBook:
     def _reject(self, robot: str, why: str) -> None:
         self.bad += 1
         if self.rejects is not None:
-            self.rejects(self.keys.pose(robot), why)
+            self.rejects(self.key_of(robot), why)
 
     def others(self) -> list[Any]:
         """The newest pose of every robot heard from (as of the last ``refresh``)."""

@@ -78,7 +78,7 @@ def test_policy_is_derived_from_the_scenario(chain5):
     assert {s["id"]: s["cert_common_names"] for s in acl["subjects"]}["f1.follower"] == ["f1.follower"]
     # a robot's agent: its own pose and robot status; it hears its own commands and run control
     r = _rules(chain5, "f1.sim_robot")
-    assert r["put"] == {"fleet/f1/pose", "fleet/f1/status/robot"}
+    assert r["put"] == {"fleet/f1/pose", "fleet/f1/beacon", "fleet/f1/status/robot"}
     assert r["declare_subscriber"] == {"fleet/f1/cmd_vel", "fleet/_run/**"}
     assert r["liveliness_token"] == {"fleet/f1/alive/sim_robot"}
     # a follower's controller: its own robot's cmd_vel, formation, status, reference
@@ -108,7 +108,8 @@ def test_a_namespace_and_a_mavlink_robot_change_the_keys_and_kinds():
     cns = {g.cn for g in keys.grants(sc)}
     assert {f"{r.name}.mavlink_bridge" for r in sc.robots} <= cns
     r = _rules(sc, f"{sc.robots[0].name}.mavlink_bridge")
-    assert r["put"] == {f"{ns}/{sc.robots[0].name}/pose", f"{ns}/{sc.robots[0].name}/status/robot"}
+    n0 = sc.robots[0].name
+    assert r["put"] == {f"{ns}/{n0}/pose", f"{ns}/{n0}/beacon", f"{ns}/{n0}/status/robot"}
 
 
 def test_an_existing_keystore_is_never_overwritten(ks, chain5):

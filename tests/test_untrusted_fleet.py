@@ -203,7 +203,7 @@ def test_every_row_of_the_table_against_a_running_fleet(tmp_path):
 
 # --------------------------------------------------------------------------- the fuzz test
 
-KEYS_PER_ROBOT = ("pose", "cmd_vel", "status", "status/robot", "formation")
+KEYS_PER_ROBOT = ("pose", "beacon", "cmd_vel", "status", "status/robot", "formation")
 FUZZ_S = 10.0
 BAD = st.sampled_from(
     [1e308, -1e308, 1e6 + 1, 101.0, "nan", "inf", "x", None, True, False, [], {}, [1], 2**63, -1, -(2**63), 0.5]
@@ -217,7 +217,7 @@ JSON = st.recursive(
 
 
 def _template(kind: str, robot: str, now_ns: int) -> dict:
-    if kind == "pose":
+    if kind in ("pose", "beacon"):
         return {"t": 1.0, "x": 0.5, "y": 0.5, "theta": 0.1, "v": 0.1, "w": 0.0, "stamp_ns": now_ns, "seq": 1}
     if kind == "cmd_vel":
         return {"v": 0.1, "w": 0.1, "stamp_ns": now_ns, "src_stamp_ns": now_ns}

@@ -287,7 +287,7 @@ def main(cfg: AgentConfig) -> int:
     changes.hot = hot
     safe = sc.safety_of(name).enabled
     others = [r.name for r in sc.robots if r.name != name] if safe else []
-    book = transport.PoseBook(keys, others, clock.now, rej)
+    book = transport.PoseBook(keys, others, clock.now, rej, beacons=fc.beacon_period is not None)
     with rt.session(f"for follower {name}") as s:
         links.declare(s, keys, alive)
         rt.on_exit(ExitStep.UNDECLARE, lambda: links.undeclare())  # the links current at exit

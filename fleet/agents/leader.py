@@ -34,7 +34,8 @@ def main(cfg: AgentConfig) -> int:
     own = transport.Newest(messages.decode_pose, clock.now, rej, keys.pose(name))  # read at the tick
     # With the safety filter on: its own pose and every other robot's, so it stops for what is in its way.
     safe = sc.safety_of(name).enabled
-    book = transport.PoseBook(keys, [r.name for r in sc.robots if r.name != name] if safe else [], clock.now, rej)
+    others = [r.name for r in sc.robots if r.name != name] if safe else []
+    book = transport.PoseBook(keys, others, clock.now, rej, beacons=fc.beacon_period is not None)
     cmd_seq, st_seq = Seq(), Seq()
     with rt.session(f"for leader {name}") as s:
         if safe:

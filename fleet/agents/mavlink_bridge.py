@@ -36,7 +36,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from fleet import gcs_failsafe, geo, messages
+from fleet import gcs_failsafe, geo, messages, transport
 from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli
 from fleet.build import initial_poses
 from fleet.clock import ns
@@ -388,7 +388,8 @@ class _Bridge:
         keys = rt.keys
         self.session = session  # rt.session's: already subscribed to the run's start and stop
         rt.undeclare_at_exit(session.declare_subscriber(keys.cmd_vel(bs.name), self._on_cmd))
-        self.pub = session.declare_publisher(keys.pose(bs.name), express=True)
+        # its pose, and at fleet.neighbour_rate_hz its beacon for the other robots' safety filters
+        self.pub = transport.PoseOut(session, keys, bs.name, cfg.scenario.fleet.beacon_period)
         self.status = _Status(session.declare_publisher(keys.robot_status(bs.name)), bs.name, bs.url, bs.status_rate_hz)
         # Read at exit: the current ones (a resume replaces the streamer; start_up sets the link).
         self.link: RoverLink | None = None
@@ -643,7 +644,8 @@ class _Bridge:
     def _publish(self, p: RoverPose, stamp: float) -> None:
         assert self.start is not None
         self.pub.put(
-            messages.encode_pose_stamped(stamp - self.start, p.x, p.y, p.theta, p.v, p.w, ns(stamp), self.seq())
+            messages.encode_pose_stamped(stamp - self.start, p.x, p.y, p.theta, p.v, p.w, ns(stamp), self.seq()),
+            self.clock.now(),
         )
         self.stats["published"] += 1
 
@@ -682,7 +684,9 @@ class _Bridge:
             if p is not None:
                 now = self.clock.now()
                 self.pub.put(
-                    messages.encode_pose_stamped(now - self.start, p.x, p.y, p.theta, p.v, p.w, ns(now), self.seq())
+                    messages.encode_pose_stamped(now - self.start, p.x, p.y, p.theta, p.v, p.w, ns(now), self.seq()),
+                    now,
+                    last=True,
                 )
         if self.status.state not in ("refused", "link_error"):
             self.status.set("stopped", "bridge exiting", link)

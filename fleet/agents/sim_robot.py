@@ -21,7 +21,7 @@ from __future__ import annotations
 import collections
 import sys
 
-from fleet import messages
+from fleet import messages, transport
 from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli
 from fleet.build import build_dynamics, initial_poses
 from fleet.clock import ns
@@ -52,7 +52,7 @@ def main(cfg: AgentConfig) -> int:
     core: SimRobotCore | None = None  # for the stats, which are written also when the run never started
     with rt.session(f"for sim_robot {name}") as s:
         rt.undeclare_at_exit(s.declare_subscriber(keys.cmd_vel(name), on_cmd))
-        pub = s.declare_publisher(keys.pose(name), express=True)
+        pub = transport.PoseOut(s, keys, name, fc.beacon_period)  # its pose; its beacon for the others' filters
         rt.stats_at_exit(
             lambda: {
                 "published": published,
@@ -75,7 +75,11 @@ def main(cfg: AgentConfig) -> int:
 
         def final_pose() -> None:  # the robot at rest, for its followers and the recording
             now = clock.now()
-            pub.put(messages.encode_pose_stamped(now - start, robot.x, robot.y, robot.theta, 0.0, 0.0, ns(now), seq()))
+            pub.put(
+                messages.encode_pose_stamped(now - start, robot.x, robot.y, robot.theta, 0.0, 0.0, ns(now), seq()),
+                now,
+                last=True,
+            )
 
         rt.on_exit(ExitStep.STOP_ROBOT, lambda: robot.halt(clock.now()))
         rt.on_exit(ExitStep.FINAL_STATUS, final_pose)
@@ -121,7 +125,8 @@ def main(cfg: AgentConfig) -> int:
                 pub.put(
                     messages.encode_pose_stamped(
                         now - start, robot.x, robot.y, robot.theta, robot.v, robot.w, ns(now), seq()
-                    )
+                    ),
+                    now,
                 )
                 published += 1
                 last_pub, by_cmd = now, got
