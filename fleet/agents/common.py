@@ -475,10 +475,14 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
 
 
 # Zenoh's runtime threads for an agent (zenoh-runtime reads $ZENOH_RUNTIME once, at the session's first use):
-# one receiving thread instead of two.  An agent's links carry a few hundred small messages a second, which one
-# thread reads without falling behind; two cost about 10 % more CPU per agent in wake-ups and hand-offs
-# (bench/cost.py, docs/performance.md).  A $ZENOH_RUNTIME the user sets wins.
-ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
+# its five runtimes (app, acc, tx, rx, net) handed over to one worker thread instead of six threads.  An agent's
+# links carry a few hundred small messages a second, which one thread reads and writes without falling behind;
+# every hand-off between Zenoh's threads is a wake-up, and on two cores with 40 agents the wake-ups are the cost
+# (docs/performance.md: 40 % fewer context switches per agent, 5 % less CPU).  Python callbacks still run in
+# zenoh-python's own thread, so a slow one never holds that worker.  A $ZENOH_RUNTIME the user sets wins.
+ZENOH_RUNTIME = (
+    "(app: (worker_threads: 1), acc: (handover: app), tx: (handover: app), rx: (handover: app), net: (handover: app))"
+)
 
 
 def run(kind: str, a: argparse.Namespace) -> int:

@@ -297,7 +297,13 @@ def main(cfg: AgentConfig) -> int:
         for sub in book.declare(s):
             rt.undeclare_at_exit(sub)
         cmd_pub = s.declare_publisher(keys.cmd_vel(name), express=True)
-        ref_pub = s.declare_publisher(keys.reference(name), express=True)
+        # Its reference only where some follower places its slot on a leader's reference (its mode reference or
+        # blend; any follower of the scenario, since a formation change may make it that one's leader): no one else
+        # reads it, and at 50 Hz it was one message in three this process sent.
+        uses_ref = any(
+            sc.formation_of(r.name).reference in ("reference", "blend") for r in sc.robots if r.leader is not None
+        )
+        ref_pub = s.declare_publisher(keys.reference(name), express=True) if uses_ref else None
         form_pub = s.declare_publisher(keys.formation(name))
         st_pub = s.declare_publisher(keys.status(name))
         rt.on_exit(ExitStep.STOP_ROBOT, lambda: zero_commands(cmd_pub, clock, cmd_seq))
@@ -367,8 +373,8 @@ def main(cfg: AgentConfig) -> int:
                 t = stopped(t, core)
             cmd_pub.put(messages.encode_cmd(t.v, t.w, ns(now), ns(lp.stamp) if lp is not None else None, cmd_seq()))
             # ---- after the put
-            r = core.reference() if t.state == OK else None
-            if r is not None:
+            r = core.reference() if t.state == OK and ref_pub is not None else None
+            if r is not None and ref_pub is not None:
                 ref_pub.put(messages.encode_pose_stamped(r.t, r.x, r.y, r.theta, r.v, r.w, ns(now), ref_seq()))
             rec = t.record
             now_anchor = rec.leader if rec is not None and REATTACHED in rec.note else None

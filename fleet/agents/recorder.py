@@ -1,7 +1,8 @@
 """recorder: writes the fleet's pose and formation messages to ``DIR/run.mcap``.
 
-Topic = ``/`` + Zenoh key, log_time = wall-clock receive time [ns since the Unix epoch]
-(kept non-decreasing per channel); the publisher's own stamp stays in the payload
+Topic = ``/`` + Zenoh key, log_time = wall-clock receive time [ns since the Unix epoch]: the
+router's timestamp of the sample (its receipt there, Zenoh's HLC) when it is within ``TS_TRUST_S`` of
+this recorder's clock, else the instant the loop read it (kept non-decreasing per channel); the publisher's own stamp stays in the payload
 (``stamp_ns``).  It records what the contract says and nothing else: a message is written
 (its bytes unchanged) only on a contract channel of a robot of the scenario (a pose of any
 robot, a formation record of a follower, naming its leader) and only when it decodes
@@ -25,7 +26,10 @@ report reads the gap as no data (``report.pose_gaps``).
 `fleet up`'s records of agents' deaths and restarts (``<ns>/_run/agents``,
 ``messages.AgentEvent``, of this run) are written on ``/<ns>/_run/agents``.
 
-The callback only queues; the main loop writes, adds the Foxglove scene (``/fleet/scene``,
+Poses and formation records (20 robots at 50 Hz: 2,000 a second) wait in Zenoh's own FIFO
+(``FifoChannel``, ``FIFO_DEPTH`` per subscription, no Python callback per message) until the main loop
+reads them every ``DRAIN_S``; the rare rest (formation changes, agents' records) comes by callback
+into a queue.  The main loop writes, adds the Foxglove scene (``/fleet/scene``,
 ``/fleet/tf``, fleet.foxglove) every ``SCENE_S`` and flushes the MCAP every ``FLUSH_S`` so
 a SIGKILLed recorder still leaves a file that ``record.read`` reads (``fleet repair`` makes
 it readable by every MCAP reader).  On SIGINT/SIGTERM (``Runtime.session``) it undeclares
@@ -53,6 +57,11 @@ from fleet.foxglove import SceneState
 FLUSH_S = 0.25
 SCENE_S = 0.1  # Foxglove scene (fleet.foxglove) at 10 Hz beside the contract's channels
 CHUNK_BYTES = 64 * 1024
+DRAIN_S = 0.02  # [s] the main loop reads the FIFOs this often
+# Per subscription: 30 s of 20 robots at 50 Hz.  A full FIFO makes Zenoh wait (never drop) in the recorder's
+# receiving thread, so a stalled loop slows the recorder's link, and the router counts what it cannot deliver.
+FIFO_DEPTH = 1 << 15
+TS_TRUST_S = 1.0  # [s] a router timestamp further than this from our clock is not taken as the receipt time
 MAX_REASONS = 20  # distinct rejection reasons kept (the rest counted under "other")
 
 
@@ -145,6 +154,18 @@ class Books:
         }
 
 
+def receipt_ns(ts: Any, now_ns: int) -> int:
+    """[ns since the Unix epoch] a sample's receipt: its router timestamp (NTP64: seconds << 32 | fraction) when
+    within ``TS_TRUST_S`` of ``now_ns`` (when the loop read it), else ``now_ns``."""
+    if ts is not None:
+        with contextlib.suppress(Exception):
+            v = ts.get_time_as_ntp64()
+            t_ns = (v >> 32) * 1_000_000_000 + (((v & 0xFFFFFFFF) * 1_000_000_000) >> 32)
+            if abs(t_ns - now_ns) <= TS_TRUST_S * 1e9:
+                return int(t_ns)
+    return now_ns
+
+
 def main(cfg: AgentConfig) -> int:
     sc, clock = cfg.scenario, cfg.clock
     rt = Runtime(cfg)
@@ -174,6 +195,8 @@ def main(cfg: AgentConfig) -> int:
     ended: collections.deque[tuple[str, float]] = collections.deque()  # (robot, when) its robot agent's token went
     lock = threading.Lock()
 
+    fifos: list[Any] = []  # the pose and formation subscriptions' handlers
+
     def on_msg(sample) -> None:  # tiny: stamp and queue
         inbox.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
 
@@ -194,8 +217,10 @@ def main(cfg: AgentConfig) -> int:
     state: dict[str, Any] = {"start": None, "meta_written": False}
     with rt.session("for the recorder") as s:
         # The subscriptions take every sample the publishers' congestion control lets through (docs/zenoh.md).
-        rt.undeclare_at_exit(s.declare_subscriber(keys.all_pose, on_msg))
-        rt.undeclare_at_exit(s.declare_subscriber(keys.all_formation, on_msg))
+        for key in (keys.all_pose, keys.all_formation):
+            sub = s.declare_subscriber(key, zenoh.handlers.FifoChannel(FIFO_DEPTH))
+            rt.undeclare_at_exit(sub)
+            fifos.append(sub.handler)  # readable after the undeclare, to its last sample
         rt.undeclare_at_exit(s.declare_subscriber(change_key, on_msg))
         rt.undeclare_at_exit(s.declare_subscriber(agents_key, on_msg))
         rt.undeclare_at_exit(s.liveliness().declare_subscriber(keys.all_alive, on_alive, history=True))
@@ -362,6 +387,19 @@ def main(cfg: AgentConfig) -> int:
                     write(key, data, log_ns)
                 except Exception as e:  # never die on a value: count it and go on
                     books.reject(f"unwritable: {type(e).__name__}")
+            now_ns = time.time_ns()
+            for h in fifos:
+                for _ in range(FIFO_DEPTH):  # at most what it held: a flood cannot keep the loop here
+                    try:
+                        smp = h.try_recv()
+                    except zenoh.ZError:  # empty and closed (undeclared at exit)
+                        break
+                    if smp is None:
+                        break
+                    try:
+                        write(str(smp.key_expr), smp.payload.to_bytes(), receipt_ns(smp.timestamp, now_ns))
+                    except Exception as e:  # never die on a value: count it and go on
+                        books.reject(f"unwritable: {type(e).__name__}")
             at_rest()
 
         def finish() -> None:  # after the subscribers are gone: what arrived before, the figures, then the file's end
@@ -375,7 +413,7 @@ def main(cfg: AgentConfig) -> int:
         next_flush = clock.now() + FLUSH_S
         next_scene = clock.now()
         while rt.check():
-            rt.wake.wait(0.02)
+            rt.wake.wait(DRAIN_S)
             rt.wake.clear()
             drain()
             if clock.now() >= next_scene:

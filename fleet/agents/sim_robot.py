@@ -1,8 +1,9 @@
 """sim_robot: one simulated unicycle as its own process.
 
 Obeys ``<ns>/<robot>/cmd_vel`` from the instant each command arrives and publishes
-``<ns>/<robot>/pose`` (with v, w and its wall-clock stamp) right after every command
-and on its own timer (``fleet.robot_rate_hz``) once no command has come for 1.5 control
+``<ns>/<robot>/pose`` (with v, w and its wall-clock stamp) right after every command, in Zenoh's
+callback of the command (no thread hand-off; one lock keeps it and the loop one at a time), and
+``<ns>/<robot>/beacon`` at ``fleet.neighbour_rate_hz`` (``transport.PoseOut``), and on its own timer (``fleet.robot_rate_hz``) once no command has come for 1.5 control
 periods, so while commands come their rate is the pose rate.  Publishing on
 command lets a chain run like the simulator, leaders first, within one control
 period.  Stops by itself when commands are older than ``fleet.cmd_timeout`` and for
@@ -18,8 +19,8 @@ message can drive it faster than its scenario allows.
 
 from __future__ import annotations
 
-import collections
 import sys
+import threading
 
 from fleet import messages, transport
 from fleet.agents.common import AgentConfig, ExitStep, Runtime, Seq, cli
@@ -36,30 +37,66 @@ def main(cfg: AgentConfig) -> int:
     keys = rt.keys
     # a restart by `fleet up` (docs/design.md, "Supervision") goes on from where the robot was, not from its home
     x0, y0, th0 = cfg.resume if cfg.resume is not None else initial_poses(sc)[name]
-    inbox: collections.deque[tuple[float, bytes]] = collections.deque()
-    wake = rt.wake
-
-    def on_cmd(sample) -> None:  # tiny: stamp and queue
-        inbox.append((clock.now(), sample.payload.to_bytes()))
-        wake.set()
-
-    latencies_ms: list[float] = []
-    last_src = None
-    published = 0
-    bad = 0  # malformed commands dropped
     lim = (sc.control if sc.robot(name).leader is None else sc.control_of(name)).limits
+    lock = threading.Lock()  # the callback's commands and the loop's timer, one at a time
     seq = Seq()
-    core: SimRobotCore | None = None  # for the stats, which are written also when the run never started
+    latencies_ms: list[float] = []
+    n = {"published": 0, "bad": 0}  # bad: malformed commands dropped
+    st: dict = {"core": None, "last_src": None, "last_pub": None, "by_cmd": False, "start": None, "on": False}
+
+    def publish(now: float, last: bool = False) -> None:  # under the lock
+        robot = st["core"]
+        v, w = (0.0, 0.0) if last else (robot.v, robot.w)
+        pub.put(
+            messages.encode_pose_stamped(now - st["start"], robot.x, robot.y, robot.theta, v, w, ns(now), seq()),
+            now,
+            last=last,
+        )
+        n["published"] += 1
+
+    def serve(recv: float, data: bytes) -> None:  # under the lock, while the run is on
+        robot = st["core"]
+        try:
+            cmd = messages.decode_cmd(data)
+        except messages.MessageError as e:
+            n["bad"] += 1  # counted and dropped, never acted on
+            rt.rejects(keys.cmd_vel(name), str(e))
+            return
+        if messages.stamp_in_future(cmd.stamp, recv):
+            n["bad"] += 1
+            rt.rejects(keys.cmd_vel(name), "stamped in the future")
+            return
+        if not robot.command(recv, cmd.v, cmd.w):
+            n["bad"] += 1
+            rt.rejects(keys.cmd_vel(name), "not finite")
+            return
+        src = cmd.src_stamp
+        if src is not None and src != st["last_src"]:  # the first answer to each leader pose
+            latencies_ms.append((recv - src) * 1e3)
+            st["last_src"] = src
+        if rt.run_stopped:
+            return  # the loop halts it
+        robot.advance(recv)
+        publish(recv)
+        st["last_pub"], st["by_cmd"] = recv, True
+
+    def on_cmd(sample) -> None:
+        recv = clock.now()
+        data = sample.payload.to_bytes()
+        with lock:
+            if st["on"]:  # nothing before the start counts, nothing after the exit's stop
+                serve(recv, data)
+
     with rt.session(f"for sim_robot {name}") as s:
         rt.undeclare_at_exit(s.declare_subscriber(keys.cmd_vel(name), on_cmd))
         pub = transport.PoseOut(s, keys, name, fc.beacon_period)  # its pose; its beacon for the others' filters
         rt.stats_at_exit(
             lambda: {
-                "published": published,
-                "timed_out": core.timed_out if core else 0,
+                "published": n["published"],
+                "timed_out": st["core"].timed_out if st["core"] else 0,
                 "latency_ms": latencies_ms,
-                "bad_cmd": bad,
-                "clamped_cmd": core.clamped if core else 0,
+                "bad_cmd": n["bad"],
+                "clamped_cmd": st["core"].clamped if st["core"] else 0,
                 "rejected": rt.rejects.count,
             }
         )
@@ -68,68 +105,46 @@ def main(cfg: AgentConfig) -> int:
         if start is None:
             return 0
         dyn = build_dynamics(sc, name)  # its response model (fleet.dynamics), as in fleet sim
-        core = robot = SimRobotCore(
+        robot = SimRobotCore(
             x0, y0, th0, t=start, cmd_timeout=fc.cmd_timeout, v_max=lim.v_max, v_min=lim.v_min, w_max=lim.w_max,
             response=None if dyn is None else Response(dyn, start),
         )  # fmt: skip
+        st["core"], st["start"] = robot, start
+
+        def stop_robot() -> None:  # the exit's first step: no command moves it after this
+            with lock:
+                st["on"] = False
+                robot.halt(clock.now())
 
         def final_pose() -> None:  # the robot at rest, for its followers and the recording
-            now = clock.now()
-            pub.put(
-                messages.encode_pose_stamped(now - start, robot.x, robot.y, robot.theta, 0.0, 0.0, ns(now), seq()),
-                now,
-                last=True,
-            )
+            with lock:
+                publish(clock.now(), last=True)
 
-        rt.on_exit(ExitStep.STOP_ROBOT, lambda: robot.halt(clock.now()))
+        rt.on_exit(ExitStep.STOP_ROBOT, stop_robot)
         rt.on_exit(ExitStep.FINAL_STATUS, final_pose)
         period = 1.0 / fc.robot_rate_hz
         # While commands come, they set the pose cadence; the timer takes over 1.5 control periods after one.
         after_cmd = max(1.25 * period, 1.5 / fc.control_rate_hz)
         clock.sleep_until(start)
-        inbox.clear()  # nothing before the start counts
-        last_pub = None
-        by_cmd = False
+        with lock:
+            st["on"] = True
         while rt.check():
-            deadline = start if last_pub is None else last_pub + (after_cmd if by_cmd else period)
-            clock.sleep_until(deadline, wake)
-            wake.clear()
-            now = clock.now()
-            got = False
-            while inbox:
-                recv, data = inbox.popleft()
-                try:
-                    cmd = messages.decode_cmd(data)
-                except messages.MessageError as e:
-                    bad += 1  # counted and dropped, never acted on
-                    rt.rejects(keys.cmd_vel(name), str(e))
-                    continue
-                if messages.stamp_in_future(cmd.stamp, recv):
-                    bad += 1
-                    rt.rejects(keys.cmd_vel(name), "stamped in the future")
-                    continue
-                if not robot.command(recv, cmd.v, cmd.w):
-                    bad += 1
-                    rt.rejects(keys.cmd_vel(name), "not finite")
-                    continue
-                got = True
-                src = cmd.src_stamp
-                if src is not None and src != last_src:  # the first answer to each leader pose
-                    latencies_ms.append((recv - src) * 1e3)
-                    last_src = src
-            if rt.run_stopped and not robot.halted:
-                robot.halt(now)
-                got = True
-            if got or now >= deadline:
-                robot.advance(now)
-                pub.put(
-                    messages.encode_pose_stamped(
-                        now - start, robot.x, robot.y, robot.theta, robot.v, robot.w, ns(now), seq()
-                    ),
-                    now,
-                )
-                published += 1
-                last_pub, by_cmd = now, got
+            with lock:
+                last = st["last_pub"]
+                deadline = start if last is None else last + (after_cmd if st["by_cmd"] else period)
+            clock.sleep_until(deadline, rt.wake)
+            rt.wake.clear()
+            with lock:
+                now = clock.now()
+                halt = rt.run_stopped and not robot.halted
+                if halt:
+                    robot.halt(now)
+                last = st["last_pub"]
+                due = start if last is None else last + (after_cmd if st["by_cmd"] else period)
+                if halt or now >= due:  # a command since the loop slept moved the deadline
+                    robot.advance(now)
+                    publish(now)
+                    st["last_pub"], st["by_cmd"] = now, halt
         return 0
 
 
