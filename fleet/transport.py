@@ -498,6 +498,15 @@ class Newest:
             self.rejects(self.what, why)
 
 
+def direct(callback: Callable[[Any], Any]) -> Any:
+    """A subscriber handler that runs ``callback`` in Zenoh's own receiving thread, not zenoh-python's default
+    thread per subscriber behind a queue: for the one callback per agent on the pose -> cmd_vel path (a
+    follower's leader pose, a sim_robot's command).  Each hand-off between threads is a wake-up, the cost on two
+    shared cores; this saves one per message.  ``callback`` must never wait on anything but a short lock: while
+    it runs, the agent's Zenoh thread reads and sends nothing (``common.ZENOH_RUNTIME``: one worker)."""
+    return zenoh.handlers.Callback(callback, indirect=False)
+
+
 class PoseOut:
     """A robot agent's pose publisher: every pose on ``Keys.pose`` (its controller, its followers, the recorder) and,
     with a ``beacon_period`` [s] (``FleetCfg.beacon_period``), the same payload on ``Keys.beacon`` at that period

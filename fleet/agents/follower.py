@@ -159,7 +159,7 @@ class Links:
 
     def declare(self, s: Any, keys: transport.Keys, alive: transport.AliveWatch) -> None:
         add = self.subs.append
-        add(s.declare_subscriber(keys.pose(self.leader), self.lead))
+        add(s.declare_subscriber(keys.pose(self.leader), transport.direct(self.lead)))  # the hot path: no hand-off
         add(s.declare_subscriber(keys.status(self.leader), self.lstatus))
         add(s.liveliness().declare_subscriber(keys.alive_of(self.leader), alive, history=True))
         if self.ref is not None:

@@ -88,7 +88,7 @@ def main(cfg: AgentConfig) -> int:
                 serve(recv, data)
 
     with rt.session(f"for sim_robot {name}") as s:
-        rt.undeclare_at_exit(s.declare_subscriber(keys.cmd_vel(name), on_cmd))
+        rt.undeclare_at_exit(s.declare_subscriber(keys.cmd_vel(name), transport.direct(on_cmd)))
         pub = transport.PoseOut(s, keys, name, fc.beacon_period)  # its pose; its beacon for the others' filters
         rt.stats_at_exit(
             lambda: {
