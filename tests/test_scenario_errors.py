@@ -137,6 +137,11 @@ BOUND_CASES = [
     ("nested-yaml", "robots: " + "[" * 5000 + "]" * 5000 + "\n", ["nested deeper than"]),
     ("nested-yaml-block", "robots:\n" + "".join("  " * i + "- \n" for i in range(200)), ["nested deeper than"]),
     ("5000-digit-int", _append("record_every: " + "9" * 5000 + "\n"), ["more than 20 digits"]),
+    (
+        "neighbour-rate-too-slow",
+        mutate(_set(["fleet"], {"neighbour_rate_hz": 3.0})),
+        ["fleet", "neighbour_rate_hz 3 is too slow for stale_after 0.5 s", "at least 4 Hz"],
+    ),
     ("10kB-name", mutate(_set(["robots", 0, "name"], "a" * 10_000)), ["robots.0.name", "at most 64"]),
     ("name-dash-f1", mutate(_set(["robots", 0, "name"], "-f1")), ["robots.0.name", "[A-Za-z][A-Za-z0-9_]*"]),
     ("name-help", mutate(_set(["robots", 0, "name"], "--help")), ["robots.0.name", "[A-Za-z][A-Za-z0-9_]*"]),

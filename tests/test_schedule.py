@@ -18,6 +18,7 @@ from fleet.schedule import (
     GAP_PERIODS,
     MISSED_PERIODS,
     RATE_WEIGHT,
+    Every,
     FixedRate,
     FollowerSchedule,
     StatusEvery,
@@ -305,3 +306,25 @@ def test_status_on_every_change_and_at_least_once_a_period():
     assert not st.due(T0 + 1.5, "ok")  # ... and restarts the period
     assert st.due(T0 + 1.6, "ok")
     assert st.state == "ok" and st.next == T0 + 2.6
+
+
+# --------------------------------------------------------------------------- a robot's beacon (Every)
+
+
+def test_every_keeps_the_grid_rate_from_a_faster_jittered_stream():
+    # poses at 50 Hz, each 0-4 ms late; a beacon at 10 Hz: one pose in five, the first at or after each 0.1 s
+    g = Every(0.1)
+    poses = [T0 + k * 0.02 + 0.001 * (k % 5) for k in range(500)]  # 10 s
+    picked = [t for t in poses if g.due(t)]
+    assert len(picked) == 100  # 10 Hz, not one event in two nor a burst
+    gaps = [b - a for a, b in itertools.pairwise(picked)]
+    assert max(gaps) < 0.1 + 0.02 + 0.005 and min(gaps) > 0.1 - 0.02 - 0.005  # at most one pose period off the grid
+
+
+def test_every_takes_each_event_of_a_slower_stream_and_restarts_after_a_pause():
+    g = Every(0.1)
+    assert all(g.due(T0 + k * 0.25) for k in range(8))  # 4 Hz telemetry: every pose is a beacon
+    g = Every(0.1)
+    assert g.due(T0) and not g.due(T0 + 0.05) and g.due(T0 + 0.1)
+    assert g.due(T0 + 5.0)  # after a pause: at once, then on a new grid from there (no catch-up burst)
+    assert not g.due(T0 + 5.01) and not g.due(T0 + 5.09) and g.due(T0 + 5.1)

@@ -32,3 +32,46 @@ def test_unreachable_endpoint_fails_after_the_connect_timeout_instead_of_retryin
     conf = transport.make_config("peer", [f"tcp/127.0.0.1:{port}"], connect_timeout=0.5)
     with pytest.raises(transport.TransportError, match=str(port)):  # raising at all: a peer would retry forever
         transport.open_session(conf).close()
+
+
+@pytest.mark.slow
+def test_a_robots_beacon_goes_at_the_neighbour_rate_and_the_pose_book_reads_it(tmp_path):
+    """Real Zenoh (one peer session): PoseOut puts every pose and, every 0.125 s, the same payload as the beacon a
+    PoseBook reads; the final pose at rest goes on both; a malformed beacon is counted, never taken."""
+    import time
+
+    import zenoh
+
+    from fleet import messages
+
+    keys = transport.Keys("t_beacon")
+    conf = transport.make_config("peer", [])
+    with transport.open_session(conf, "for a test") as s:
+        poses = s.declare_subscriber(keys.pose("r1"), zenoh.handlers.FifoChannel(1000))
+        beacons = s.declare_subscriber(keys.beacon("r1"), zenoh.handlers.FifoChannel(1000))
+        book = transport.PoseBook(keys, ["r1"], time.time)
+        book.declare(s)
+        out = transport.PoseOut(s, keys, "r1", 0.125)
+        t0 = float(int(time.time()) - 2)  # in the past (no stamp in the future), binary fractions from it exact
+        for k in range(32):  # 1 s of poses at 32 Hz, with the instants they are stamped at
+            now = t0 + k / 32
+            out.put(messages.encode_pose_stamped(k / 32, 0.01 * k, 0.0, 0.0, 0.5, 0.0, round(now * 1e9), k), now)
+        now = t0 + 1.0
+        out.put(messages.encode_pose_stamped(1.0, 0.5, 0.0, 0.0, 0.0, 0.0, round(now * 1e9), 32), now, last=True)
+        time.sleep(0.5)
+
+        def drain(sub) -> list:
+            got = []
+            while (x := sub.try_recv()) is not None:
+                got.append(messages.decode_pose(x.payload.to_bytes()))
+            return got
+
+        p, b = drain(poses), drain(beacons)
+        assert len(p) == 33
+        assert [x.seq for x in b] == [0, 4, 8, 12, 16, 20, 24, 28, 32] and out.beacons == 9  # 8 Hz, and the last
+        book.refresh()
+        assert book.others()[0].seq == 32 and book.others()[0].v == 0.0  # the newest: the final pose at rest
+        s.put(keys.beacon("r1"), b'{"x": "nan"}')
+        time.sleep(0.2)
+        book.refresh()
+        assert book.bad == 1 and book.others()[0].seq == 32
