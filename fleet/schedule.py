@@ -32,7 +32,8 @@ skips the slots it overran, each counted as missed, so the leader never bursts t
 ``StatusEvery``: a status goes out on every change of state and at least once a period.
 
 ``Every``: the first of a stream's events at or after each instant of a grid ``t0 + k * period``
-(a robot's beacon, ``Keys.beacon``, from its poses): the rate of the grid, whatever the stream's.
+(a robot's beacon, ``Keys.beacon``, from its poses): the rate of the grid, whatever the stream's,
+on the same grid for every robot (``t0`` the run's start).
 """
 
 from __future__ import annotations
@@ -171,18 +172,24 @@ class StatusEvery:
 
 @dataclass
 class Every:
-    """True for the first call at or after each instant of the grid ``t0 + k * period`` [s], ``t0`` the first call.
+    """True for the first call at or after each instant of the grid ``t0 + k * period`` [s since the epoch].
 
     A grid, not "``period`` since the last true": events that come a little late (a pose after its robot's tick)
-    keep the rate at 1 / ``period``, never one event in two.  After a pause longer than a period the grid starts
-    again at that call, so it never bursts to catch up.
+    keep the rate at 1 / ``period``, never one event in two.  After a pause the next true is the first call, then
+    the grid's next instant: it never bursts to catch up.  ``t0`` (None: the first call) is the run's start for
+    every robot's beacon, so the fleet's beacons go out in the same control period and reach a controller
+    close together, where Zenoh reads several in one wake-up.
     """
 
     period: float
-    next: float = -math.inf  # [s since the epoch]
+    t0: float | None = None
+    next: float = -math.inf
 
     def due(self, now: float) -> bool:
+        if self.t0 is None:
+            self.t0 = now
         if now < self.next:
             return False
-        self.next = now + self.period if now - self.next >= self.period else self.next + self.period
+        # the grid's next instant after now (1e-9: a call on an instant of the grid is at it, not before it)
+        self.next = self.t0 + (math.floor((now - self.t0) / self.period + 1e-9) + 1) * self.period
         return True

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import socket
 import sys
@@ -509,23 +510,51 @@ def direct(callback: Callable[[Any], Any]) -> Any:
 
 class PoseOut:
     """A robot agent's pose publisher: every pose on ``Keys.pose`` (its controller, its followers, the recorder) and,
-    with a ``beacon_period`` [s] (``FleetCfg.beacon_period``), the same payload on ``Keys.beacon`` at that period
-    (``schedule.Every`` over the instants ``now`` [s since the epoch] it is given) for the other robots' safety
-    filters (``PoseBook``).  ``last=True`` (a final pose at rest) goes on both, due or not."""
+    with a ``beacon_period`` [s] (``FleetCfg.beacon_period``), a pose payload on ``Keys.beacon`` for the other
+    robots' safety filters (``PoseBook``) on the grid ``start + k * beacon_period`` (``schedule.Every``; the
+    run's start from ``start_at``, the same grid for every robot).
 
-    def __init__(self, session: zenoh.Session, keys: Keys, robot: str, beacon_period: float | None) -> None:
+    Two ways to meet the grid: ``put`` sends the pose it is given as the beacon too when the grid's instant has
+    come (a bridge, whose poses come with the rover's telemetry); or the agent's own timer wakes at ``next_beacon``
+    and sends the pose of that instant with ``put_beacon`` (``timed=True``: a sim_robot).  Every robot's timer
+    beacon then goes out within a millisecond of the others, so a controller reads the fleet's beacons in a few
+    wake-ups instead of one each: its poses, by contrast, go out down the chain through the whole period.
+    ``last=True`` (a final pose at rest) goes on both, due or not."""
+
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, robot: str, beacon_period: float | None, timed: bool = False
+    ) -> None:
         from fleet.schedule import Every
 
         self.pub = session.declare_publisher(keys.pose(robot), express=True)
         self.beacon = None if beacon_period is None else session.declare_publisher(keys.beacon(robot), express=True)
         self.gate = Every(beacon_period or 0.0)
+        self.timed = timed
         self.beacons = 0
+
+    def start_at(self, t0: float) -> None:
+        """The beacons' grid from the run's start [s since the epoch]: every robot's beacons in the same period."""
+        self.gate.t0 = t0
+        self.gate.next = t0
+
+    @property
+    def next_beacon(self) -> float:
+        """[s since the epoch] when the next beacon is due (inf without beacons)."""
+        return self.gate.next if self.beacon is not None else math.inf
 
     def put(self, payload: bytes, now: float, last: bool = False) -> None:
         self.pub.put(payload)  # first: the robot's own controller and its followers wait on this one
-        if self.beacon is not None and (self.gate.due(now) or last):
+        if self.beacon is not None and (last or (not self.timed and self.gate.due(now))):
             self.beacon.put(payload)
             self.beacons += 1
+
+    def put_beacon(self, payload: bytes, now: float) -> bool:
+        """With ``timed``: ``payload`` (the pose at ``now``) as the beacon when the grid's instant has come."""
+        if self.beacon is None or not self.gate.due(now):
+            return False
+        self.beacon.put(payload)
+        self.beacons += 1
+        return True
 
 
 class PoseBook:

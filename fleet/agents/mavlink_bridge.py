@@ -710,6 +710,7 @@ def main(cfg: AgentConfig) -> int:
             b.start = rt.wait_start()
             if b.start is None:
                 return 0
+            b.pub.start_at(b.start)  # the beacons on the fleet's grid
             b.drive(link, b.start)
             return 0
         except _Leave:

@@ -39,7 +39,7 @@ def main(cfg: AgentConfig) -> int:
     x0, y0, th0 = cfg.resume if cfg.resume is not None else initial_poses(sc)[name]
     lim = (sc.control if sc.robot(name).leader is None else sc.control_of(name)).limits
     lock = threading.Lock()  # the callback's commands and the loop's timer, one at a time
-    seq = Seq()
+    seq, beacon_seq = Seq(), Seq()
     latencies_ms: list[float] = []
     n = {"published": 0, "bad": 0}  # bad: malformed commands dropped
     st: dict = {"core": None, "last_src": None, "last_pub": None, "by_cmd": False, "start": None, "on": False}
@@ -89,7 +89,8 @@ def main(cfg: AgentConfig) -> int:
 
     with rt.session(f"for sim_robot {name}") as s:
         rt.undeclare_at_exit(s.declare_subscriber(keys.cmd_vel(name), transport.direct(on_cmd)))
-        pub = transport.PoseOut(s, keys, name, fc.beacon_period)  # its pose; its beacon for the others' filters
+        # its pose; on its timer, its beacon for the others' safety filters (the fleet's beacons together)
+        pub = transport.PoseOut(s, keys, name, fc.beacon_period, timed=True)
         rt.stats_at_exit(
             lambda: {
                 "published": n["published"],
@@ -110,6 +111,7 @@ def main(cfg: AgentConfig) -> int:
             response=None if dyn is None else Response(dyn, start),
         )  # fmt: skip
         st["core"], st["start"] = robot, start
+        pub.start_at(start)
 
         def stop_robot() -> None:  # the exit's first step: no command moves it after this
             with lock:
@@ -132,7 +134,7 @@ def main(cfg: AgentConfig) -> int:
             with lock:
                 last = st["last_pub"]
                 deadline = start if last is None else last + (after_cmd if st["by_cmd"] else period)
-            clock.sleep_until(deadline, rt.wake)
+            clock.sleep_until(min(deadline, pub.next_beacon), rt.wake)
             rt.wake.clear()
             with lock:
                 now = clock.now()
@@ -145,6 +147,14 @@ def main(cfg: AgentConfig) -> int:
                     robot.advance(now)
                     publish(now)
                     st["last_pub"], st["by_cmd"] = now, halt
+                if now >= pub.next_beacon:  # its pose at this instant, for the others' safety filters
+                    robot.advance(now)
+                    pub.put_beacon(
+                        messages.encode_pose_stamped(
+                            now - start, robot.x, robot.y, robot.theta, robot.v, robot.w, ns(now), beacon_seq()
+                        ),
+                        now,
+                    )
         return 0
 
 
