@@ -39,6 +39,19 @@ from fleet.cliutil import CliError
 RUN = "_run"
 
 
+# Zenoh's runtime threads for an agent and for `fleet up`'s router (zenoh-runtime reads $ZENOH_RUNTIME once, at the
+# process's first session):
+# its five runtimes (app, acc, tx, rx, net) handed over to one worker thread instead of six threads.  An agent's
+# links carry a few hundred small messages a second, which one thread reads and writes without falling behind;
+# every hand-off between Zenoh's threads is a wake-up, and on two cores with 40 agents the wake-ups are the cost
+# (docs/performance.md: 40 % fewer context switches per agent, 5 % less CPU; `fleet up`'s router 25 % less CPU).
+# Python callbacks run in zenoh-python's own thread per subscriber, so a slow one never holds that worker, but for
+# the two on the hot path (``direct``), which are short.  A $ZENOH_RUNTIME the user sets wins.
+ZENOH_RUNTIME = (
+    "(app: (worker_threads: 1), acc: (handover: app), tx: (handover: app), rx: (handover: app), net: (handover: app))"
+)
+
+
 class TransportError(Exception):
     """A session that cannot be opened (bad endpoint, nobody listening): one line for the user."""
 
@@ -504,7 +517,7 @@ def direct(callback: Callable[[Any], Any]) -> Any:
     thread per subscriber behind a queue: for the one callback per agent on the pose -> cmd_vel path (a
     follower's leader pose, a sim_robot's command).  Each hand-off between threads is a wake-up, the cost on two
     shared cores; this saves one per message.  ``callback`` must never wait on anything but a short lock: while
-    it runs, the agent's Zenoh thread reads and sends nothing (``common.ZENOH_RUNTIME``: one worker)."""
+    it runs, the agent's Zenoh thread reads and sends nothing (``ZENOH_RUNTIME``: one worker)."""
     return zenoh.handlers.Callback(callback, indirect=False)
 
 

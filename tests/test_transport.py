@@ -75,3 +75,38 @@ def test_a_robots_beacon_goes_at_the_neighbour_rate_and_the_pose_book_reads_it(t
         time.sleep(0.2)
         book.refresh()
         assert book.bad == 1 and book.others()[0].seq == 32
+
+
+@pytest.mark.unit
+def test_a_timed_beacon_goes_only_from_the_agents_timer_on_the_runs_grid():
+    """PoseOut(timed=True) (a sim_robot): put never sends a beacon but the final one; put_beacon sends one per instant
+    of the grid start + k * period (next_beacon), whatever the calls in between."""
+
+    class Pub:
+        def __init__(self) -> None:
+            self.sent: list[bytes] = []
+
+        def put(self, payload: bytes) -> None:
+            self.sent.append(payload)
+
+    class Session:
+        def __init__(self) -> None:
+            self.pubs: dict[str, Pub] = {}
+
+        def declare_publisher(self, key: str, express: bool = False) -> Pub:
+            return self.pubs.setdefault(key, Pub())
+
+    s = Session()
+    keys = transport.Keys("t")
+    out = transport.PoseOut(s, keys, "r", 0.125, timed=True)  # type: ignore[arg-type]
+    start = 1000.0
+    out.start_at(start)
+    assert out.next_beacon == start
+    for k in range(16):  # poses at 16 Hz for 1 s: none is a beacon
+        out.put(b"p%d" % k, start + k / 16)
+    assert s.pubs[keys.beacon("r")].sent == []
+    sent = [k for k in range(64) if out.put_beacon(b"b%d" % k, start + k / 64)]  # the timer, called at 64 Hz
+    assert sent == [0, 8, 16, 24, 32, 40, 48, 56] and out.next_beacon == start + 1.0
+    out.put(b"last", start + 1.0, last=True)
+    assert s.pubs[keys.beacon("r")].sent[-1] == b"last" and len(s.pubs[keys.pose("r")].sent) == 17
+    assert transport.PoseOut(s, keys, "q", None).next_beacon == float("inf")  # no beacons: the timer never wakes

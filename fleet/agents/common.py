@@ -474,15 +474,7 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
     )
 
 
-# Zenoh's runtime threads for an agent (zenoh-runtime reads $ZENOH_RUNTIME once, at the session's first use):
-# its five runtimes (app, acc, tx, rx, net) handed over to one worker thread instead of six threads.  An agent's
-# links carry a few hundred small messages a second, which one thread reads and writes without falling behind;
-# every hand-off between Zenoh's threads is a wake-up, and on two cores with 40 agents the wake-ups are the cost
-# (docs/performance.md: 40 % fewer context switches per agent, 5 % less CPU).  Python callbacks still run in
-# zenoh-python's own thread, so a slow one never holds that worker.  A $ZENOH_RUNTIME the user sets wins.
-ZENOH_RUNTIME = (
-    "(app: (worker_threads: 1), acc: (handover: app), tx: (handover: app), rx: (handover: app), net: (handover: app))"
-)
+ZENOH_RUNTIME = transport.ZENOH_RUNTIME  # one Zenoh worker thread per agent (see there)
 
 
 def run(kind: str, a: argparse.Namespace) -> int:
