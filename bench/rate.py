@@ -16,7 +16,7 @@ import json
 import tempfile
 from pathlib import Path
 
-from _common import machine, run_up
+from _common import REPO, machine, run_up
 
 PAIR = """name: pair-{rate}
 step: 0.001
@@ -35,17 +35,18 @@ robots:
 """
 
 
-def one(rate: float, duration: float) -> dict:
+def one(rate: float, duration: float, tree: Path = REPO) -> dict:
     work = Path(tempfile.mkdtemp(prefix=f"fleet-rate{int(rate)}-"))
     scn = work / "pair.yaml"
     scn.write_text(PAIR.format(rate=rate, duration=duration))
-    rc, _out, stats = run_up(scn, duration, work)
+    rc, _out, stats = run_up(scn, duration, work, tree=tree)
     f = next((s for s in stats if s["kind"] == "follower"), None)
     if f is None:
-        return {"rate_hz": rate, "sustained": False, "fleet_up_exit": rc}
+        return {"rate_hz": rate, "sustained": False, "fleet_up_exit": rc, "build": _build(tree)}
     missed = f["missed"] / max(f["ticks"], 1)
     achieved = f["ok_rate_hz"]  # over the follower's ``ok`` ticks: not its start-up, not the stop
     return {
+        "build": _build(tree),
         "rate_hz": rate,
         "achieved_hz": round(achieved, 1),
         "missed_frac": round(missed, 5),
@@ -55,26 +56,33 @@ def one(rate: float, duration: float) -> dict:
     }
 
 
+def _build(tree: Path) -> str:
+    return "this" if tree == REPO else str(tree)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--rates", default="50,100,200,400,600,800,1200")
     ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--before", default=None, help="an older build's tree: each rate runs on both, alternating")
     a = ap.parse_args()
-    best = None
-    runs = []
-    for r in (float(x) for x in a.rates.split(",")):
-        res = one(r, a.duration)
-        runs.append(res)
-        print(json.dumps(res))
-        if not res["sustained"]:
-            break
-        best = res
-    print(
-        json.dumps(
-            {"max_sustained_rate_hz": best["rate_hz"] if best else 0, "at_max": best, "first_failing": runs[-1]
-             if not runs[-1]["sustained"] else None, "machine": machine()}
-        )
-    )  # fmt: skip
+    trees = [REPO] + ([Path(a.before).resolve()] if a.before else [])
+    best: dict[str, dict | None] = {_build(t): None for t in trees}
+    failing: dict[str, dict | None] = {_build(t): None for t in trees}
+    live = list(trees)
+    for i, r in enumerate(float(x) for x in a.rates.split(",")):
+        for tree in live[i % len(live) :] + live[: i % len(live)] if live else []:  # alternating which goes first
+            res = one(r, a.duration, tree)
+            print(json.dumps(res), flush=True)
+            if res["sustained"]:
+                best[_build(tree)] = res
+            else:
+                failing[_build(tree)] = res
+                live.remove(tree)
+    out = {}
+    for b, top in best.items():
+        out[b] = {"max_sustained_rate_hz": top["rate_hz"] if top else 0, "at_max": top, "first_failing": failing[b]}
+    print(json.dumps({"builds": out, "machine": machine()}))
 
 
 if __name__ == "__main__":
