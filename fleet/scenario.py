@@ -584,11 +584,12 @@ class FleetCfg(_Strict):
         True, strict=True, description="extrapolate poses to the control instant from their timestamp, v and w"
     )
     status_rate_hz: PosNum = Field(5.0, le=100.0, description="status messages per second [Hz]")
-    neighbour_rate_hz: PosNum = Field(
-        10.0,
+    neighbour_rate_hz: PosNum | None = Field(
+        None,
         le=2000.0,
-        description="how often each robot's pose goes to the other robots' safety filters (its beacon) [Hz]; at "
-        'robot_rate_hz or above, the filters read the full-rate poses (docs/safety.md, "Neighbours\' poses")',
+        description="how often each robot's pose goes to the other robots' safety filters (its beacon) [Hz]; "
+        "default: 10, or twice per stale_after when that is faster; at robot_rate_hz or above, the filters read the "
+        'full-rate poses (docs/safety.md, "Neighbours\' poses")',
     )
     zenoh_config: str | None = Field(
         None,
@@ -605,17 +606,23 @@ class FleetCfg(_Strict):
     def _neighbour_rate(self) -> FleetCfg:
         # A neighbour's pose is "fresh" (moved along its arc to the control instant, not grown) while it is younger
         # than stale_after: the beacon must come at least twice in that time, so one lost beacon is no stale pose.
-        if 2.0 / self.neighbour_rate_hz > self.stale_after:
+        r = self.neighbour_rate_hz
+        if r is not None and 2.0 / r > self.stale_after:
             raise ValueError(
-                f"neighbour_rate_hz {self.neighbour_rate_hz:g} is too slow for stale_after {self.stale_after:g} s: "
-                f"a neighbour's pose must come at least twice within stale_after (at least {2.0 / self.stale_after:g} Hz)"
+                f"neighbour_rate_hz {r:g} is too slow for stale_after {self.stale_after:g} s: a neighbour's pose "
+                f"must come at least twice within stale_after (at least {2.0 / self.stale_after:g} Hz)"
             )
         return self
 
     @property
+    def neighbour_hz(self) -> float:
+        """[Hz] the beacons' rate: ``neighbour_rate_hz``, by default 10 Hz or twice per ``stale_after`` if faster."""
+        return self.neighbour_rate_hz if self.neighbour_rate_hz is not None else max(10.0, 2.0 / self.stale_after)
+
+    @property
     def beacon_period(self) -> float | None:
         """[s] between a robot's beacons (``Keys.beacon``), or None: the safety filters read the full-rate poses."""
-        return None if self.neighbour_rate_hz >= self.robot_rate_hz else 1.0 / self.neighbour_rate_hz
+        return None if self.neighbour_hz >= self.robot_rate_hz else 1.0 / self.neighbour_hz
 
 
 class MeasurementCfg(_Strict):

@@ -58,9 +58,10 @@ FLUSH_S = 0.25
 SCENE_S = 0.1  # Foxglove scene (fleet.foxglove) at 10 Hz beside the contract's channels
 CHUNK_BYTES = 64 * 1024
 DRAIN_S = 0.02  # [s] the main loop reads the FIFOs this often
-# Per subscription: 30 s of 20 robots at 50 Hz.  A full FIFO makes Zenoh wait (never drop) in the recorder's
-# receiving thread, so a stalled loop slows the recorder's link, and the router counts what it cannot deliver.
-FIFO_DEPTH = 1 << 15
+# Per subscription: 8 s of 20 robots at 50 Hz, about 60 MB for both when full (a machine too busy for its loop:
+# 250 MB at 32,768).  A full FIFO makes Zenoh wait in the recorder's receiving thread, so the router drops what it
+# cannot hand the recorder, and the recorder counts it as lost (the seq gaps): reported, never silent.
+FIFO_DEPTH = 1 << 13
 TS_TRUST_S = 1.0  # [s] a router timestamp further than this from our clock is not taken as the receipt time
 MAX_REASONS = 20  # distinct rejection reasons kept (the rest counted under "other")
 
