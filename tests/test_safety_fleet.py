@@ -98,3 +98,47 @@ def test_a_robot_that_falls_silent_is_still_avoided(tmp_path):
     # The leader, driving straight at that spot at 0.3 m/s, stops and stays out of it.
     assert gap.min() >= D - TOL, gap.min()
     assert lead["x"][after][-1] < x0  # it never drove through
+
+
+@pytest.mark.slow
+def test_siblings_that_hear_each_other_only_by_beacon_keep_apart(tmp_path):
+    """crossing: a and b follow the leader on either side and cross; each hears the other only through its beacon
+    (fleet.neighbour_rate_hz, 10 Hz by default), never its 50 Hz pose.  An outside subscriber counts both: at
+    most one beacon per 0.1 s of the run's grid (and the final one) for every robot, several poses per beacon;
+    and no pair comes closer than min_distance."""
+    import zenoh
+
+    from fleet import messages, transport
+
+    scn = REPO / "configs/safety/crossing.yaml"
+    duration = 12.0
+    port = transport.free_port()
+    out = tmp_path / "up"
+    p = _run(scn, out, duration, "--listen", f"tcp/127.0.0.1:{port}")
+    stamps: dict[tuple[str, str], list[float]] = {}
+    try:
+        wait_file(out / "agents.json", SLACK_S, p)
+        conf = transport.make_config("client", [f"tcp/127.0.0.1:{port}"])
+        with transport.open_session(conf, "for the test's probe") as s:
+            subs = {
+                k: s.declare_subscriber(f"fleet/*/{k}", zenoh.handlers.FifoChannel(1 << 14)) for k in ("pose", "beacon")
+            }
+            rc = _wait(p, duration + SLACK_S)
+            time.sleep(0.3)
+            for kind, sub in subs.items():
+                while (x := sub.try_recv()) is not None:
+                    robot = str(x.key_expr).split("/")[1]
+                    stamps.setdefault((robot, kind), []).append(messages.decode_pose(x.payload.to_bytes()).stamp)
+    finally:
+        kill_tree(p, out)
+    assert rc == 0, (tmp_path / "up.log").read_text()
+    for robot in ("leader", "a", "b"):
+        beacons, poses = stamps.get((robot, "beacon"), []), stamps.get((robot, "pose"), [])
+        span = max(beacons) - min(beacons)
+        assert span > duration / 2, (robot, span)
+        assert len(beacons) <= span / 0.1 + 2, (robot, len(beacons), span)  # the grid's instants and the final one
+        assert len(poses) >= 3 * len(beacons), (robot, len(poses), len(beacons))
+    rec = record.read(out / "run.mcap")
+    ap = report.closest_approach(rec)
+    assert ap is not None and ("a", "b") in ap.pairs
+    assert report.too_close(ap, D, TOL) == []

@@ -2,9 +2,11 @@
 
 Obeys ``<ns>/<robot>/cmd_vel`` from the instant each command arrives and publishes
 ``<ns>/<robot>/pose`` (with v, w and its wall-clock stamp) right after every command, in Zenoh's
-callback of the command (no thread hand-off; one lock keeps it and the loop one at a time), and
-``<ns>/<robot>/beacon`` at ``fleet.neighbour_rate_hz`` (``transport.PoseOut``), and on its own timer (``fleet.robot_rate_hz``) once no command has come for 1.5 control
-periods, so while commands come their rate is the pose rate.  Publishing on
+callback of the command (``transport.direct``: no thread hand-off; one lock keeps it and the loop
+one at a time), and on its own timer (``fleet.robot_rate_hz``) once no command has come for 1.5
+control periods, so while commands come their rate is the pose rate.  Its timer also sends its
+beacon (``<ns>/<robot>/beacon``, ``transport.PoseOut``) on the fleet's grid at
+``fleet.neighbour_rate_hz``, for the other robots' safety filters.  Publishing on
 command lets a chain run like the simulator, leaders first, within one control
 period.  Stops by itself when commands are older than ``fleet.cmd_timeout`` and for
 good on `fleet up`'s stop order or at exit (``Runtime.session``: halt, then a last pose
