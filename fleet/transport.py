@@ -39,12 +39,13 @@ from fleet.cliutil import CliError
 RUN = "_run"
 
 
-# Zenoh's runtime threads for an agent and for `fleet up`'s router (zenoh-runtime reads $ZENOH_RUNTIME once, at the
-# process's first session):
+# Zenoh's runtime threads for an agent (zenoh-runtime reads $ZENOH_RUNTIME once, at the process's first session):
 # its five runtimes (app, acc, tx, rx, net) handed over to one worker thread instead of six threads.  An agent's
 # links carry a few hundred small messages a second, which one thread reads and writes without falling behind;
 # every hand-off between Zenoh's threads is a wake-up, and on two cores with 40 agents the wake-ups are the cost
-# (docs/performance.md: 40 % fewer context switches per agent, 5 % less CPU; `fleet up`'s router 25 % less CPU).
+# (docs/performance.md: 40 % fewer context switches per agent, 5 % less CPU).  Not for `fleet up`'s router: it
+# carries every agent's traffic, and one thread for its reading and its sending risks its queues to the slowest
+# links filling in a burst (the run's start), where Zenoh drops.
 # Python callbacks run in zenoh-python's own thread per subscriber, so a slow one never holds that worker, but for
 # the two on the hot path (``direct``), which are short.  A $ZENOH_RUNTIME the user sets wins.
 ZENOH_RUNTIME = (

@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import collections
 import json
-import os
 import re
 import signal
 import subprocess
@@ -407,9 +406,6 @@ class Formations:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    # The router's Zenoh threads as the agents' (one worker: fewer wake-ups; docs/performance.md), unless the user
-    # set $ZENOH_RUNTIME; set before this process's first session, and inherited by the agents it starts.
-    os.environ.setdefault("ZENOH_RUNTIME", transport.ZENOH_RUNTIME)
     from fleet import scenario
 
     sc = scenario.load(args.scenario)
