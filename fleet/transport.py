@@ -40,17 +40,13 @@ RUN = "_run"
 
 
 # Zenoh's runtime threads for an agent (zenoh-runtime reads $ZENOH_RUNTIME once, at the process's first session):
-# its five runtimes (app, acc, tx, rx, net) handed over to one worker thread instead of six threads.  An agent's
-# links carry a few hundred small messages a second, which one thread reads and writes without falling behind;
-# every hand-off between Zenoh's threads is a wake-up, and on two cores with 40 agents the wake-ups are the cost
-# (docs/performance.md: 40 % fewer context switches per agent, 5 % less CPU).  Not for `fleet up`'s router: it
-# carries every agent's traffic, and one thread for its reading and its sending risks its queues to the slowest
-# links filling in a burst (the run's start), where Zenoh drops.
-# Python callbacks run in zenoh-python's own thread per subscriber, so a slow one never holds that worker, but for
-# the two on the hot path (``direct``), which are short.  A $ZENOH_RUNTIME the user sets wins.
-ZENOH_RUNTIME = (
-    "(app: (worker_threads: 1), acc: (handover: app), tx: (handover: app), rx: (handover: app), net: (handover: app))"
-)
+# one receiving thread instead of two.  An agent's links carry a few hundred small messages a second, which one
+# thread reads without falling behind; two cost about 10 % more CPU per agent in wake-ups and hand-offs
+# (docs/performance.md).  Not all five runtimes on one worker (``handover``): 5 % less CPU and 40 % fewer context
+# switches, but with reading and sending on one thread, the agents of a second host behind a delayed link lost
+# seconds of poses on a loaded machine (tests/test_multihost.py, which passes with this).  A $ZENOH_RUNTIME the user
+# sets wins; `fleet up`'s router keeps Zenoh's defaults.
+ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
 
 
 class TransportError(Exception):
@@ -518,7 +514,7 @@ def direct(callback: Callable[[Any], Any]) -> Any:
     thread per subscriber behind a queue: for the one callback per agent on the pose -> cmd_vel path (a
     follower's leader pose, a sim_robot's command).  Each hand-off between threads is a wake-up, the cost on two
     shared cores; this saves one per message.  ``callback`` must never wait on anything but a short lock: while
-    it runs, the agent's Zenoh thread reads and sends nothing (``ZENOH_RUNTIME``: one worker)."""
+    it runs, the agent's Zenoh receiving thread reads nothing (``ZENOH_RUNTIME``: one receiving thread)."""
     return zenoh.handlers.Callback(callback, indirect=False)
 
 
