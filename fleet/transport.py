@@ -39,14 +39,28 @@ from fleet.cliutil import CliError
 RUN = "_run"
 
 
-# Zenoh's runtime threads for an agent (zenoh-runtime reads $ZENOH_RUNTIME once, at the process's first session):
-# one receiving thread instead of two.  An agent's links carry a few hundred small messages a second, which one
-# thread reads without falling behind; two cost about 10 % more CPU per agent in wake-ups and hand-offs
-# (docs/performance.md).  Not all five runtimes on one worker (``handover``): 5 % less CPU and 40 % fewer context
-# switches, but with reading and sending on one thread, the agents of a second host behind a delayed link lost
-# seconds of poses on a loaded machine (tests/test_multihost.py, which passes with this).  A $ZENOH_RUNTIME the user
-# sets wins; `fleet up`'s router keeps Zenoh's defaults.
-ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
+# Zenoh's runtime threads for an agent (zenoh-runtime reads $ZENOH_RUNTIME once, at the process's first session).
+# A client or peer: its five runtimes (app, acc, tx, rx, net) handed over to one worker thread.  Its links carry a
+# few hundred small messages a second, which one thread reads and writes without falling behind; every hand-off
+# between Zenoh's threads is a wake-up, and on two cores with 40 agents the wake-ups are the cost
+# (docs/performance.md: 40 % fewer context switches per agent, 5 % less CPU, a chain of 16 held in four runs of
+# four against one of two).  An agent that is a router (``--mode router``: a host's recorder in a multi-host fleet)
+# carries every agent of its host, and on one worker its reading starved its sending: the host's poses were lost
+# for seconds on a loaded machine (tests/test_multihost.py).  It keeps one receiving thread and its own sending
+# thread, as does `fleet up`'s router (Zenoh's defaults).  A $ZENOH_RUNTIME the user sets wins.
+ZENOH_RUNTIME = (
+    "(app: (worker_threads: 1), acc: (handover: app), tx: (handover: app), rx: (handover: app), net: (handover: app))"
+)
+ZENOH_RUNTIME_ROUTER = "(rx: (worker_threads: 1))"
+
+
+def runtime_for(conf: zenoh.Config) -> str:
+    """The $ZENOH_RUNTIME for an agent whose session ``conf`` opens (see ``ZENOH_RUNTIME``)."""
+    try:
+        mode = json.loads(conf.get_json("mode"))
+    except Exception:  # a config without a readable mode: Zenoh's default, a peer
+        mode = None
+    return ZENOH_RUNTIME_ROUTER if mode == "router" else ZENOH_RUNTIME
 
 
 class TransportError(Exception):
@@ -514,7 +528,7 @@ def direct(callback: Callable[[Any], Any]) -> Any:
     thread per subscriber behind a queue: for the one callback per agent on the pose -> cmd_vel path (a
     follower's leader pose, a sim_robot's command).  Each hand-off between threads is a wake-up, the cost on two
     shared cores; this saves one per message.  ``callback`` must never wait on anything but a short lock: while
-    it runs, the agent's Zenoh receiving thread reads nothing (``ZENOH_RUNTIME``: one receiving thread)."""
+    it runs, the agent's Zenoh thread reads and sends nothing (``ZENOH_RUNTIME``: one worker)."""
     return zenoh.handlers.Callback(callback, indirect=False)
 
 

@@ -474,12 +474,8 @@ def config_from_args(kind: str, a: argparse.Namespace) -> AgentConfig:
     )
 
 
-ZENOH_RUNTIME = transport.ZENOH_RUNTIME  # one Zenoh worker thread per agent (see there)
-
-
 def run(kind: str, a: argparse.Namespace) -> int:
     install_early_signals()  # first: a signal from here on is kept until Runtime acts on it
-    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     import importlib
 
     from fleet.scenario import ScenarioError
@@ -487,6 +483,8 @@ def run(kind: str, a: argparse.Namespace) -> int:
     try:
         transport.init_log(getattr(a, "log_level", None))
         cfg = config_from_args(kind, a)
+        # Zenoh's threads, by the session's mode: set before the agent's first session opens (transport.ZENOH_RUNTIME)
+        os.environ.setdefault("ZENOH_RUNTIME", transport.runtime_for(cfg.conf))
         mod = importlib.import_module(f"fleet.agents.{kind}")
         return int(mod.main(cfg) or 0)
     except (ScenarioError, ValueError, CliError) as e:  # CliError: a config file, keystore or certificate
