@@ -43,8 +43,8 @@ RUN = "_run"
 # A client or peer: its five runtimes (app, acc, tx, rx, net) handed over to one worker thread.  Its links carry a
 # few hundred small messages a second, which one thread reads and writes without falling behind; every hand-off
 # between Zenoh's threads is a wake-up, and on two cores with 40 agents the wake-ups are the cost
-# (docs/performance.md: 40 % fewer context switches per agent, 5 % less CPU, a chain of 16 held in four runs of
-# four against one of two).  An agent that is a router (``--mode router``: a host's recorder in a multi-host fleet)
+# (docs/performance.md: 40 % fewer context switches per agent, 5 % less CPU; a chain of 16 held where with one
+# receiving thread per agent it was at the edge).  An agent that is a router (``--mode router``: a host's recorder in a multi-host fleet)
 # carries every agent of its host, and on one worker its reading starved its sending: the host's poses were lost
 # for seconds on a loaded machine (tests/test_multihost.py).  It keeps one receiving thread and its own sending
 # thread, as does `fleet up`'s router (Zenoh's defaults).  A $ZENOH_RUNTIME the user sets wins.

@@ -134,6 +134,7 @@ def test_siblings_that_hear_each_other_only_by_beacon_keep_apart(tmp_path):
     assert rc == 0, (tmp_path / "up.log").read_text()
     for robot in ("leader", "a", "b"):
         beacons, poses = stamps.get((robot, "beacon"), []), stamps.get((robot, "pose"), [])
+        assert beacons, f"{robot}: no beacon heard"
         span = max(beacons) - min(beacons)
         assert span > duration / 2, (robot, span)
         assert len(beacons) <= span / 0.1 + 2, (robot, len(beacons), span)  # the grid's instants and the final one

@@ -46,14 +46,13 @@ def main(cfg: AgentConfig) -> int:
     n = {"published": 0, "bad": 0}  # bad: malformed commands dropped
     st: dict = {"core": None, "last_src": None, "last_pub": None, "by_cmd": False, "start": None, "on": False}
 
-    def publish(now: float, last: bool = False) -> None:  # under the lock
+    def payload(now: float, number: Seq, at_rest: bool = False) -> bytes:  # the robot's pose at now
         robot = st["core"]
-        v, w = (0.0, 0.0) if last else (robot.v, robot.w)
-        pub.put(
-            messages.encode_pose_stamped(now - st["start"], robot.x, robot.y, robot.theta, v, w, ns(now), seq()),
-            now,
-            last=last,
-        )
+        v, w = (0.0, 0.0) if at_rest else (robot.v, robot.w)
+        return messages.encode_pose_stamped(now - st["start"], robot.x, robot.y, robot.theta, v, w, ns(now), number())
+
+    def publish(now: float, last: bool = False) -> None:  # under the lock
+        pub.put(payload(now, seq, at_rest=last), now, last=last)
         n["published"] += 1
 
     def serve(recv: float, data: bytes) -> None:  # under the lock, while the run is on
@@ -151,12 +150,7 @@ def main(cfg: AgentConfig) -> int:
                     st["last_pub"], st["by_cmd"] = now, halt
                 if now >= pub.next_beacon:  # its pose at this instant, for the others' safety filters
                     robot.advance(now)
-                    pub.put_beacon(
-                        messages.encode_pose_stamped(
-                            now - start, robot.x, robot.y, robot.theta, robot.v, robot.w, ns(now), beacon_seq()
-                        ),
-                        now,
-                    )
+                    pub.put_beacon(payload(now, beacon_seq), now)
         return 0
 
 
