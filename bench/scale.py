@@ -17,7 +17,9 @@ echelons behind the leader, a tree) and each N of ``--sizes`` (followers), runs 
 A size holds when `fleet up` exits 0, every agent reports, missed_frac < 1 % and every follower
 ticks at 98 % of the rate or more.  Each (shape, recorder) goes up the sizes until the first that
 fails.  With ``--before DIR`` (an older build's tree) each size also runs on that build, alternating
-which goes first, until both builds have failed.  Prints each run with the load average before it, then one JSON line last.
+which goes first, until both builds have failed.  ``--agent-modes`` (``auto``, ``peer``, ``client``) runs each
+size with the agents' Zenoh mode forced (``auto``: fleet up's choice, peers up to ``fleet.up.MESH_MAX_AGENTS``
+agents, clients of its router beyond).  Prints each run with the load average before it, then one JSON line last.
 """
 
 from __future__ import annotations
@@ -54,12 +56,18 @@ def rec_late(out: Path, rate: float) -> float | None:
     return round(late / total, 5) if total else None
 
 
-def one(shape: str, n: int, duration: float, rate: float, recorder: bool, tree: Path = REPO) -> dict:
+def one(
+    shape: str, n: int, duration: float, rate: float, recorder: bool, tree: Path = REPO, mode: str = "auto"
+) -> dict:
     work = Path(tempfile.mkdtemp(prefix=f"fleet-scale-{shape}{n}-"))
     scn = work / f"{shape}{n + 1}.yaml"
     scn.write_text((chain_yaml if shape == "chain" else wedge_yaml)(n, rate, duration))
+    extra = [] if recorder else ["--no-recorder"]
+    if mode != "auto":  # the agents' Zenoh mode forced (auto: fleet up's choice, up.MESH_MAX_AGENTS)
+        (work / "agents.json5").write_text(f'{{ mode: "{mode}" }}')
+        extra += ["--agent-zenoh-config", str(work / "agents.json5")]
     load = os.getloadavg()[0]
-    rc, out, stats = run_up(scn, duration, work, [] if recorder else ["--no-recorder"], tree)
+    rc, out, stats = run_up(scn, duration, work, extra, tree)
     fol = [s for s in stats if s["kind"] == "follower"]
     ticks = sum(s["ticks"] for s in fol)
     missed = sum(s["missed"] for s in fol)
@@ -77,6 +85,7 @@ def one(shape: str, n: int, duration: float, rate: float, recorder: bool, tree: 
         "build": "this" if tree == REPO else str(tree),
         "shape": shape,
         "recorder": recorder,
+        "agent_mode": mode,
         "followers": n,
         "processes": expected,  # the agents (fleet up itself is one more)
         "load1_before": round(load, 2),
@@ -106,22 +115,28 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--before", default=None, help="an older build's tree: each size runs on both, alternating")
+    ap.add_argument(
+        "--agent-modes",
+        default="auto",
+        help="the agents' Zenoh mode, each in turn: auto (fleet up's choice), peer (the mesh), client (via the router)",
+    )
     a = ap.parse_args()
     trees = [REPO] + ([Path(a.before).resolve()] if a.before else [])
     recs = {"on": [True], "off": [False], "both": [True, False]}[a.recorder]
     sizes = [int(x) for x in a.sizes.split(",")]
     best: dict[str, object] = {}
     runs = 0
-    for shape in a.shapes.split(","):
+    for shape, mode in itertools.product(a.shapes.split(","), a.agent_modes.split(",")):
         for recorder in recs:
             live = list(trees)  # the builds still holding
             for i, n in enumerate(sizes):
                 if not live:
                     break
                 for tree in live[i % len(live) :] + live[: i % len(live)]:  # alternating which goes first
-                    key = f"{shape}_{'rec' if recorder else 'norec'}" + ("" if tree == REPO else "_before")
+                    key = f"{shape}_{'rec' if recorder else 'norec'}" + ("" if mode == "auto" else f"_{mode}")
+                    key += "" if tree == REPO else "_before"
                     best.setdefault(key, None)
-                    r = one(shape, n, a.duration, a.rate, recorder, tree)
+                    r = one(shape, n, a.duration, a.rate, recorder, tree, mode)
                     runs += 1
                     print(json.dumps(r), flush=True)
                     if not r["holds"]:

@@ -551,7 +551,9 @@ class PoseOut:
         from fleet.schedule import Every
 
         self.pub = session.declare_publisher(keys.pose(robot), express=True)
-        self.beacon = None if beacon_period is None else session.declare_publisher(keys.beacon(robot), express=True)
+        # The beacons are not express: Zenoh's batching (1 ms) lets the router write the fleet's beacons on the grid's
+        # instant to each controller in a few batches, not one wake-up each (docs/performance.md, "Third round").
+        self.beacon = None if beacon_period is None else session.declare_publisher(keys.beacon(robot), express=False)
         self.gate = Every(beacon_period or 0.0)
         self.timed = timed
         self.beacons = 0

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import json
 import re
 import signal
@@ -59,6 +60,12 @@ START_DELAY_S = 0.3
 SETTLE_S = 0.3  # after the stop order, so the recording shows the robots at rest
 EXIT_LOST_DATA = 3  # every agent fine, but a robot's recorded pose stream has a hole longer than stale_after
 EXIT_RESTARTED = 4  # an agent died mid-run and was restarted, and every agent ended well (1 wins, then 4, then 3)
+# Agents are Zenoh peers that link to each other (gossip), so a pose reaches its follower in one hop: the lowest
+# latency.  But the peers' links grow as N^2, each with its keep-alives (4 a lease each way, whatever it carries):
+# 43 agents hold 903 links and 7,200 keep-alives a second, on the 2-core machine more than the poses and
+# commands cost.  Beyond this many agents, fleet up makes them clients of its router: N links, one more hop
+# (docs/performance.md, "Third round": the crossover measured, and what the hop costs).
+MESH_MAX_AGENTS = 18
 CONNECT_MARGIN_S = 3.0  # [s] past a bridge's connect_timeout (from its first "connecting") before fleet up gives up
 SPAWN_MARGIN_S = 20.0  # [s] past connect_timeout from the bridge's start when it never said "connecting"
 
@@ -461,6 +468,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     )
 
     plan, expected = _plan(sc, args, local)
+    agent_mode = _agent_mode(args, keystore, len(plan))
 
     stop = SignalFlag()  # set by the signal handler: no lock (fleet.clock.interrupt says why)
     why = {"signal": ""}
@@ -486,6 +494,8 @@ def cmd_up(args: argparse.Namespace) -> int:
             else:
                 cmd += ["--name", name]
             cmd += ["--connect", endpoint, "--connect-timeout", "10", "--exit-with-parent"]
+            if agent_mode is not None:
+                cmd += ["--mode", agent_mode]
             if keystore is not None:
                 cmd += ["--secure", str(keystore)]
             elif args.agent_zenoh_config is not None:
@@ -531,6 +541,19 @@ def _plan(sc: Any, args: argparse.Namespace, local: list[str]) -> tuple[list[tup
         plan.append((transport.RUN, "foxglove_live"))
         expected.append((transport.RUN, "foxglove_live"))
     return plan, expected
+
+
+def _agent_mode(args: argparse.Namespace, keystore: Path | None, n_agents: int) -> str | None:
+    """The ``--mode`` of the agents fleet up starts: ``client`` when they are more than ``MESH_MAX_AGENTS`` and
+    nothing else chose (no keystore: its agents are clients already; fleet up a router; no mode in
+    ``--agent-zenoh-config``); else None, their default (peers)."""
+    if keystore is not None or args.mode not in (None, "router") or n_agents <= MESH_MAX_AGENTS:
+        return None
+    if args.agent_zenoh_config is not None:
+        with contextlib.suppress(Exception):  # the file was checked above; a mode it sets wins
+            if json.loads(transport.load_file(args.agent_zenoh_config).get_json("mode")) is not None:
+                return None
+    return "client"
 
 
 def _keystore(args: argparse.Namespace) -> Path | None:
