@@ -1077,7 +1077,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="FILE",
         help="the Zenoh config file of the agents fleet up starts (their --zenoh-config; --connect to the router "
-        "is applied on top)",
+        f"is applied on top; beyond {MESH_MAX_AGENTS} agents they are started with --mode client, unless it sets a mode)",
     )
     transport.add_args(p)
     p.set_defaults(func=cmd_up)

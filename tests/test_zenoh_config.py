@@ -94,6 +94,27 @@ def test_fleet_up_is_a_router_unless_the_file_or_the_flag_says_otherwise(client_
     assert _get(conf, "mode") == "client"
 
 
+def test_fleet_ups_agents_are_peers_up_to_the_mesh_limit_then_clients_unless_something_else_chose(tmp_path):
+    from fleet import up
+
+    def mode(n: int, *argv: str, keystore: Path | None = None, agent_file: str | None = None) -> str | None:
+        a = _args(*argv)
+        a.agent_zenoh_config = agent_file
+        return up._agent_mode(a, keystore, n)
+
+    big = up.MESH_MAX_AGENTS + 1
+    assert mode(up.MESH_MAX_AGENTS) is None  # their default: peers, linked to each other
+    assert mode(big) == "client"
+    assert mode(big, "--mode", "router") == "client"
+    assert mode(big, "--mode", "peer") is None  # fleet up not a router: nothing to be the client of
+    assert mode(big, keystore=tmp_path) is None  # --secure: the keystore's agents are clients already
+    peer_file, empty_file = tmp_path / "peer.json5", tmp_path / "empty.json5"
+    peer_file.write_text('{ mode: "peer" }')
+    empty_file.write_text("{ }")
+    assert mode(big, agent_file=str(peer_file)) is None  # the user's file sets the mode: it wins
+    assert mode(big, agent_file=str(empty_file)) == "client"
+
+
 def test_zenoh_config_variable_then_the_scenarios_file(client_file, tmp_path, monkeypatch):
     peer = tmp_path / "sub" / "peer.json5"
     peer.parent.mkdir()

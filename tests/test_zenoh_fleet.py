@@ -329,3 +329,66 @@ def test_fleet_split_between_fleet_up_and_hand_started_agents(tmp_path):
     for name in ("f3", "f4"):
         f = rec.formations[name]
         assert "ok" in f["state"] and pose_rate(rec, name) >= 20.0
+
+
+def _established_tcp(pid: int) -> int:
+    """How many established TCP connections process ``pid`` holds (its socket inodes in /proc/net/tcp{,6})."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            link = os.readlink(fd)
+        except OSError:
+            continue
+        if link.startswith("socket:["):
+            inodes.add(link[8:-1])
+    n = 0
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as f:
+            for row in f.readlines()[1:]:
+                cols = row.split()
+                n += cols[3] == "01" and cols[9] in inodes  # 01: ESTABLISHED
+    return n
+
+
+def test_a_fleet_beyond_the_mesh_limit_runs_its_agents_as_clients_and_holds_formation(tmp_path):
+    """Beyond ``up.MESH_MAX_AGENTS`` agents, fleet up starts them as clients of its router: each holds one link
+    (to the router), not one to every other agent, and the chain still runs: every robot's poses recorded at the
+    robot's rate, every follower in control at the end, the recording whole."""
+    from fleet import up
+
+    n_robots = up.MESH_MAX_AGENTS // 2 + 1  # a robot and a controller each, and the recorder: over the limit
+    rows = ["  - name: r0", "    motion: {kind: segments, segments: [{duration: 30, v: 0.2}]}"]
+    for i in range(1, n_robots):
+        rows += [
+            f"  - name: r{i}",
+            f"    leader: r{i - 1}",
+            "    offset: {l: 1.5, phi: 5*pi/4}",
+            "    initial_relative: {lx: -1.1, ly: -1.0, e_theta: 0.1}",
+        ]
+    scn = tmp_path / "long.yaml"
+    scn.write_text(
+        "name: long\nstep: 0.01\nduration: 30\ncontrol:\n  beta: {kind: constant, value: 0.2}\n"
+        "  limits: {v_max: 1.2, w_max: 5.0}\nrobots:\n" + "\n".join(rows) + "\n"
+    )
+    out = tmp_path / "up"
+    duration = 8.0
+    p = _up(str(scn), out, duration)
+    try:
+        wait_file(out / "agents.json", UP_SLACK_S, p)
+        agents = json.loads((out / "agents.json").read_text())
+        assert len(agents) == 2 * n_robots + 1 > up.MESH_MAX_AGENTS
+        links = {}
+        for a in agents:
+            argv = Path(f"/proc/{a['pid']}/cmdline").read_bytes().split(b"\0")
+            assert b"--mode" in argv and argv[argv.index(b"--mode") + 1] == b"client", (a, argv)
+            links[f"{a['name']}.{a['kind']}"] = _established_tcp(a["pid"])
+        assert all(n == 1 for n in links.values()), links  # the router only: no mesh
+        rc, log = _finish(p, out, duration + UP_SLACK_S)
+    finally:
+        kill_tree(p, out)
+    assert rc == 0, log
+    rec = record.read(out / "run.mcap")
+    assert not rec.truncated
+    for i in range(n_robots):
+        assert pose_rate(rec, f"r{i}") >= 20.0, f"r{i}"
+    assert _in_control(rec, [f"r{i}" for i in range(1, n_robots)], duration - 3.0)
