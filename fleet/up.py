@@ -468,7 +468,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     )
 
     plan, expected = _plan(sc, args, local)
-    agent_mode = _agent_mode(args, keystore, len(plan))
+    agent_mode = _agent_mode(args, keystore, len(plan), sc)
 
     stop = SignalFlag()  # set by the signal handler: no lock (fleet.clock.interrupt says why)
     why = {"signal": ""}
@@ -543,16 +543,18 @@ def _plan(sc: Any, args: argparse.Namespace, local: list[str]) -> tuple[list[tup
     return plan, expected
 
 
-def _agent_mode(args: argparse.Namespace, keystore: Path | None, n_agents: int) -> str | None:
+def _agent_mode(args: argparse.Namespace, keystore: Path | None, n_agents: int, sc: Any = None) -> str | None:
     """The ``--mode`` of the agents fleet up starts: ``client`` when they are more than ``MESH_MAX_AGENTS`` and
-    nothing else chose (no keystore: its agents are clients already; fleet up a router; no mode in
-    ``--agent-zenoh-config``); else None, their default (peers)."""
+    nothing else chose (no keystore: its agents are clients already; fleet up a router; no mode in the config
+    file the agents start from: ``--agent-zenoh-config``, else ``$ZENOH_CONFIG``, else the scenario's
+    ``fleet.zenoh_config``); else None, their default (peers)."""
     if keystore is not None or args.mode not in (None, "router") or n_agents <= MESH_MAX_AGENTS:
         return None
-    if args.agent_zenoh_config is not None:
-        with contextlib.suppress(Exception):  # the file was checked above; a mode it sets wins
-            if json.loads(transport.load_file(args.agent_zenoh_config).get_json("mode")) is not None:
-                return None
+    with contextlib.suppress(Exception):  # a file that cannot be read is the agents' one-line error, not ours
+        scn_file = transport.scenario_file(sc, args.scenario) if sc is not None else None
+        base, _ = transport.user_config(args.agent_zenoh_config, scn_file)
+        if base is not None and json.loads(base.get_json("mode")) is not None:
+            return None  # the file sets the mode: it wins
     return "client"
 
 

@@ -94,8 +94,12 @@ def test_fleet_up_is_a_router_unless_the_file_or_the_flag_says_otherwise(client_
     assert _get(conf, "mode") == "client"
 
 
-def test_fleet_ups_agents_are_peers_up_to_the_mesh_limit_then_clients_unless_something_else_chose(tmp_path):
+def test_fleet_ups_agents_are_peers_up_to_the_mesh_limit_then_clients_unless_something_else_chose(
+    tmp_path, monkeypatch
+):
     from fleet import up
+
+    monkeypatch.delenv(transport.ZENOH_CONFIG_ENV, raising=False)
 
     def mode(n: int, *argv: str, keystore: Path | None = None, agent_file: str | None = None) -> str | None:
         a = _args(*argv)
@@ -113,6 +117,9 @@ def test_fleet_ups_agents_are_peers_up_to_the_mesh_limit_then_clients_unless_som
     empty_file.write_text("{ }")
     assert mode(big, agent_file=str(peer_file)) is None  # the user's file sets the mode: it wins
     assert mode(big, agent_file=str(empty_file)) == "client"
+    monkeypatch.setenv(transport.ZENOH_CONFIG_ENV, str(peer_file))  # the agents' file by the variable: the same
+    assert mode(big) is None
+    assert mode(big, agent_file=str(empty_file)) == "client"  # the flag's file before the variable's
 
 
 def test_zenoh_config_variable_then_the_scenarios_file(client_file, tmp_path, monkeypatch):
