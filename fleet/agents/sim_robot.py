@@ -1,7 +1,8 @@
 """sim_robot: one simulated unicycle as its own process.
 
 Obeys ``<ns>/<robot>/cmd_vel`` from the instant each command arrives and publishes
-``<ns>/<robot>/pose`` (with v, w and its wall-clock stamp) right after every command, in Zenoh's
+``<ns>/<robot>/pose`` (with v, w and its wall-clock stamp: the instant it goes out, once the command is
+checked and applied) right after every command, in Zenoh's
 callback of the command (``transport.direct``: no thread hand-off; one lock keeps it and the loop
 one at a time), and on its own timer (``fleet.robot_rate_hz``) once no command has come for 1.5
 control periods, so while commands come their rate is the pose rate.  Its timer also sends its
@@ -77,9 +78,13 @@ def main(cfg: AgentConfig) -> int:
             st["last_src"] = src
         if rt.run_stopped:
             return  # the loop halts it
-        robot.advance(recv)
-        publish(recv)
-        st["last_pub"], st["by_cmd"] = recv, True
+        # The pose as of the instant it goes out: the command applies from its arrival (``recv``), and the robot
+        # moves on it until now.  Checking the command took ~100 µs on a busy 2-core machine: stamped at ``recv``,
+        # every pose was that much older than it had to be when it left (docs/performance.md, "Third round").
+        now = clock.now()
+        robot.advance(now)
+        publish(now)
+        st["last_pub"], st["by_cmd"] = now, True
 
     def on_cmd(sample) -> None:
         recv = clock.now()
