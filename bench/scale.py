@@ -11,12 +11,13 @@ echelons behind the leader, a tree) and each N of ``--sizes`` (followers), runs 
 - with the recorder, the recording: ``rec_late_frac``, the fraction of each follower's recorded
   formation records (one a tick) more than 1.5 periods after the one before, by their ``t`` (the
   tick's instant), over the run's middle (the first and last 2 s dropped): the gaps, as recorded;
+  and ``rec_lost_frac``, what the recorder counted lost (seq gaps) over what it wrote and lost;
 - CPU (CPU time over the agent's lifetime, start-up included, / wall time) [% of a core] and max
   RSS [MB] of each agent kind, the mean CPU and the largest RSS over the agents of that kind.
 
-A size holds when `fleet up` exits 0, every agent reports, missed_frac < 1 % and every follower
-ticks at 98 % of the rate or more.  Each (shape, recorder) goes up the sizes until the first that
-fails.  With ``--before DIR`` (an older build's tree) each size also runs on that build, alternating
+A size holds when `fleet up` exits 0, every agent reports, missed_frac < 1 %, every follower
+ticks at 98 % of the rate or more and, recording on, the recorder lost under 1 %.  Each (shape,
+recorder) goes up the sizes until the first that fails.  With ``--before DIR`` (an older build's tree) each size also runs on that build, alternating
 which goes first, until both builds have failed.  ``--agent-modes`` (``auto``, ``peer``, ``client``) runs each
 size with the agents' Zenoh mode forced (``auto``: fleet up's choice, peers up to ``fleet.up.MESH_MAX_AGENTS``
 agents, clients of its router beyond).  Prints each run with the load average before it, then one JSON line last.
@@ -56,6 +57,15 @@ def rec_late(out: Path, rate: float) -> float | None:
     return round(late / total, 5) if total else None
 
 
+def rec_lost(stats: list[dict]) -> float | None:
+    """The recorder's own count: messages lost (seq gaps) / (written + lost), from its stats."""
+    for s in stats:
+        if s["kind"] == "recorder" and "written" in s:
+            lost = s.get("lost_total", 0)
+            return round(lost / max(s["written"] + lost, 1), 5)
+    return None
+
+
 def one(
     shape: str, n: int, duration: float, rate: float, recorder: bool, tree: Path = REPO, mode: str = "auto"
 ) -> dict:
@@ -93,6 +103,7 @@ def one(
         "missed_frac": round(missed / max(ticks, 1), 5),
         "gap_frac": round(gaps / max(ticks, 1), 5),
         "rec_late_frac": rec_late(out, rate) if recorder else None,
+        "rec_lost_frac": rec_lost(stats) if recorder else None,
         "rate_hz": round(sum(s["ok_rate_hz"] for s in fol) / len(fol), 2) if fol else 0.0,  # mean over followers
         "min_rate_hz": round(min(s["ok_rate_hz"] for s in fol), 2) if fol else 0.0,
         "agents_reporting": len(stats),
@@ -103,6 +114,7 @@ def one(
         and r["missed_frac"] < 0.01
         and r["min_rate_hz"] >= 0.98 * rate  # every follower keeps (at least) the rate
         and len(stats) == expected
+        and (not recorder or (r["rec_lost_frac"] is not None and r["rec_lost_frac"] < 0.01))
     )
     return r
 

@@ -142,6 +142,13 @@ ZENOH_CONFIG_ENV = "ZENOH_CONFIG"  # zenoh's own variable (zenoh.Config.from_env
 DEFAULT_CONNECT_TIMEOUT_S = 5.0
 LEASE_MS = 1000  # a frozen peer is noticed after the lease; 1 s instead of zenoh's 10 s (liveliness DELETE)
 _ZENOH_LEASE_MS = 10_000  # zenoh's default lease: a file that leaves it gets ours
+# A router's queue per link and priority [batches]: 16 (zenoh's largest) instead of zenoh's 2, for the data
+# priorities.  Every pose is express, one batch each, so 2 batches was 2 messages: on a busy machine the router's
+# sending thread fell behind for the recorder's link (2,000 messages a second at 20 followers) and dropped 12-39 %
+# of what the recorder should have had; with 16, 1.6-17 % in the same runs (docs/performance.md, "Third round").
+ROUTER_QUEUE = 16
+ROUTER_QUEUED = ("data_high", "data", "data_low")
+_ZENOH_QUEUE = 2
 
 
 class ConfigError(CliError):
@@ -291,6 +298,11 @@ def make_config(
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         if _get(conf, "transport/link/tx/lease") == _ZENOH_LEASE_MS:
             conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+        if _get(conf, "mode") == "router":
+            for prio in ROUTER_QUEUED:  # where the file leaves zenoh's 2 batches
+                key = f"transport/link/tx/queue/size/{prio}"
+                if _get(conf, key) == _ZENOH_QUEUE:
+                    conf.insert_json5(key, str(ROUTER_QUEUE))
     except zenoh.ZError as e:
         raise TransportError(f"bad Zenoh configuration: {_first_line(e)}") from None
     return conf

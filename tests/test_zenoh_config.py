@@ -94,6 +94,20 @@ def test_fleet_up_is_a_router_unless_the_file_or_the_flag_says_otherwise(client_
     assert _get(conf, "mode") == "client"
 
 
+def test_a_router_queues_16_batches_per_data_priority_unless_the_file_says(tmp_path):
+    router = transport.make_config("router", [], ["tcp/127.0.0.1:0"])
+    for prio in transport.ROUTER_QUEUED:
+        assert _get(router, f"transport/link/tx/queue/size/{prio}") == transport.ROUTER_QUEUE == 16
+    assert _get(router, "transport/link/tx/queue/size/control") == 2  # the other priorities: zenoh's
+    client = transport.make_config("client", ["tcp/127.0.0.1:7447"], [])
+    assert _get(client, "transport/link/tx/queue/size/data") == 2  # an agent's one link: zenoh's
+    f = tmp_path / "r.json5"
+    f.write_text("{ transport: { link: { tx: { queue: { size: { data: 4 } } } } } }")
+    mine = transport.make_config("router", [], [], base=transport.load_file(f))
+    assert _get(mine, "transport/link/tx/queue/size/data") == 4  # the file's own value wins
+    assert _get(mine, "transport/link/tx/queue/size/data_low") == 16
+
+
 def test_fleet_ups_agents_are_peers_up_to_the_mesh_limit_then_clients_unless_something_else_chose(
     tmp_path, monkeypatch
 ):
