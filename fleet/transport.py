@@ -145,7 +145,7 @@ _ZENOH_LEASE_MS = 10_000  # zenoh's default lease: a file that leaves it gets ou
 # A router's queue per link and priority [batches]: 16 (zenoh's largest) instead of zenoh's 2, for the data
 # priorities.  Every pose is express, one batch each, so 2 batches was 2 messages: on a busy machine the router's
 # sending thread fell behind for the recorder's link (2,000 messages a second at 20 followers) and dropped 11-43 %
-# of what the recorder should have had; with 16, 1.6-17 % in the same runs (docs/performance.md, "Third round").
+# of what the recorder should have had; with 16, 1.3-18 % in the same runs (docs/performance.md, "Third round").
 ROUTER_QUEUE = 16
 ROUTER_QUEUED = ("data_high", "data", "data_low")
 _ZENOH_QUEUE = 2
