@@ -54,13 +54,18 @@ ZENOH_RUNTIME = (
 ZENOH_RUNTIME_ROUTER = "(rx: (worker_threads: 1))"
 
 
-def runtime_for(conf: zenoh.Config) -> str:
-    """The $ZENOH_RUNTIME for an agent whose session ``conf`` opens (see ``ZENOH_RUNTIME``)."""
+def mode_of(conf: zenoh.Config) -> str | None:
+    """The mode ``conf`` sets (None: it sets none, or it cannot be read: Zenoh's default, a peer)."""
     try:
         mode = json.loads(conf.get_json("mode"))
-    except Exception:  # a config without a readable mode: Zenoh's default, a peer
-        mode = None
-    return ZENOH_RUNTIME_ROUTER if mode == "router" else ZENOH_RUNTIME
+    except Exception:
+        return None
+    return mode if isinstance(mode, str) else None
+
+
+def runtime_for(conf: zenoh.Config) -> str:
+    """The $ZENOH_RUNTIME for an agent whose session ``conf`` opens (see ``ZENOH_RUNTIME``)."""
+    return ZENOH_RUNTIME_ROUTER if mode_of(conf) == "router" else ZENOH_RUNTIME
 
 
 class TransportError(Exception):
@@ -298,7 +303,7 @@ def make_config(
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         if _get(conf, "transport/link/tx/lease") == _ZENOH_LEASE_MS:
             conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
-        if _get(conf, "mode") == "router":
+        if mode_of(conf) == "router":
             for prio in ROUTER_QUEUED:  # where the file leaves zenoh's 2 batches
                 key = f"transport/link/tx/queue/size/{prio}"
                 if _get(conf, key) == _ZENOH_QUEUE:

@@ -553,7 +553,7 @@ def _agent_mode(args: argparse.Namespace, keystore: Path | None, n_agents: int, 
     with contextlib.suppress(Exception):  # a file that cannot be read is the agents' one-line error, not ours
         scn_file = transport.scenario_file(sc, args.scenario) if sc is not None else None
         base, _ = transport.user_config(args.agent_zenoh_config, scn_file)
-        if base is not None and json.loads(base.get_json("mode")) is not None:
+        if base is not None and transport.mode_of(base) is not None:
             return None  # the file sets the mode: it wins
     return "client"
 
