@@ -23,6 +23,8 @@ import contextlib
 import json
 import math
 import os
+import re
+import secrets
 import socket
 import sys
 import threading
@@ -198,6 +200,13 @@ def add_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
     g.add_argument(
+        "--id",
+        default=None,
+        metavar="HEX",
+        help="this session's Zenoh ID, 1-32 hex digits (default: the config file's, else a random one); fleet up "
+        "gives its recorder and live view one, which its router sends to batched",
+    )
+    g.add_argument(
         "--connect-timeout",
         type=float,
         default=None,
@@ -278,10 +287,11 @@ def make_config(
     connect_timeout: float | None = None,
     base: zenoh.Config | None = None,
     default_mode: str = "peer",
+    zid: str | None = None,
 ) -> zenoh.Config:
     """The project's settings on top of ``base`` (a config file's, or zenoh's defaults).
 
-    A flag that is given always wins (``mode``, ``connect`` and ``listen`` replace the file's); a project
+    A flag that is given always wins (``mode``, ``connect``, ``listen`` and ``zid`` replace the file's); a project
     default (mode ``default_mode``, multicast scouting off, a 1 s lease, the connect timeout and exit on
     failure) is applied only where the file leaves zenoh's default."""
     connect, listen = list(connect), list(listen)
@@ -301,6 +311,8 @@ def make_config(
                 conf.insert_json5("connect/exit_on_failure", json.dumps({"router": True, "peer": True, "client": True}))
         if listen:
             conf.insert_json5("listen/endpoints", json.dumps(listen))
+        if zid is not None:
+            conf.insert_json5("id", json.dumps(check_zid(zid)))
         if _get(conf, "transport/link/tx/lease") == _ZENOH_LEASE_MS:
             conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
         if mode_of(conf) == "router":
@@ -311,6 +323,53 @@ def make_config(
     except zenoh.ZError as e:
         raise TransportError(f"bad Zenoh configuration: {_first_line(e)}") from None
     return conf
+
+
+ZID = re.compile(r"[0-9a-f]{1,32}")  # a Zenoh ID: a nonzero 128-bit number, in lowercase hex
+
+
+def check_zid(text: str) -> str:
+    """``text`` as a Zenoh ID (``--id``); ConfigError otherwise."""
+    if not ZID.fullmatch(text) or int(text, 16) == 0:
+        raise ConfigError(f"--id {text!r}: want 1-32 lowercase hex digits, not all zeros")
+    return text
+
+
+def new_zid() -> str:
+    """A random Zenoh ID (128 bits, its first digit nonzero so that it prints as given)."""
+    return f"{secrets.randbelow(15) + 1:x}{secrets.token_hex(16)[1:]}"
+
+
+BATCHED_EGRESS_RULE = "fleet-batched-egress"
+
+
+def batch_egress_to(conf: zenoh.Config, zids: Iterable[str]) -> None:
+    """Make the router of ``conf`` send its put messages to the sessions ``zids`` batched, express or not.
+
+    For the recorder and the live view, which need every message and no message early.  An express message
+    (every pose and command) goes out in a batch of its own: at 20 followers the recorder's link carries
+    2,000 batches a second, each a write for the router and a wake-up for the recorder, and a router queue
+    that holds 16 batches holds 16 messages (``ROUTER_QUEUE``).  Batched, the router fills a batch with what
+    came in while its last write was going out.  Zenoh's ``qos/network`` rules do it on the router's egress;
+    a rule of the config file's own is kept, this one added after it."""
+    zids = list(zids)
+    if not zids:
+        return
+    rules = _get(conf, "qos/network") or []
+    rules = [r for r in rules if r.get("id") != BATCHED_EGRESS_RULE]
+    rules.append(
+        {
+            "id": BATCHED_EGRESS_RULE,
+            "zids": zids,
+            "messages": ["put"],
+            "flows": ["egress"],
+            "overwrite": {"express": False},
+        }
+    )
+    try:
+        conf.insert_json5("qos/network", json.dumps(rules))
+    except zenoh.ZError as e:
+        raise TransportError(f"bad Zenoh configuration: {_first_line(e)}") from None
 
 
 def listen_endpoints(conf: zenoh.Config) -> list[str]:
@@ -366,7 +425,9 @@ def config_from_args(
         base, _ = user_config(flag, scenario_file)
     if secure is not None:
         check_secure_endpoints(a.connect, a.listen)
-    conf = make_config(a.mode, a.connect, a.listen, a.multicast, a.connect_timeout, base, default_mode)
+    conf = make_config(
+        a.mode, a.connect, a.listen, a.multicast, a.connect_timeout, base, default_mode, getattr(a, "id", None)
+    )
     if secure is not None and _get(conf, "mode") == "client" and not _get(conf, "connect/endpoints"):
         raise ConfigError(
             f"--secure {secure}: give --connect tls/HOST:PORT (the router; or `fleet keys init --connect`)"

@@ -464,11 +464,12 @@ def cmd_up(args: argparse.Namespace) -> int:
             f"--secure runs fleet up as the router that enforces the policy; --mode {args.mode} cannot"
         )
     conf = transport.make_config(
-        args.mode, args.connect, listen, args.multicast, args.connect_timeout, base, default_mode="router"
+        args.mode, args.connect, listen, args.multicast, args.connect_timeout, base, "router", args.id
     )
 
     plan, expected = _plan(sc, args, local)
     agent_mode = _agent_mode(args, keystore, len(plan), sc)
+    viewer_ids = _viewer_ids(conf, plan)
 
     stop = SignalFlag()  # set by the signal handler: no lock (fleet.clock.interrupt says why)
     why = {"signal": ""}
@@ -496,6 +497,8 @@ def cmd_up(args: argparse.Namespace) -> int:
             cmd += ["--connect", endpoint, "--connect-timeout", "10", "--exit-with-parent"]
             if agent_mode is not None:
                 cmd += ["--mode", agent_mode]
+            if kind in viewer_ids:
+                cmd += ["--id", viewer_ids[kind]]
             if keystore is not None:
                 cmd += ["--secure", str(keystore)]
             elif args.agent_zenoh_config is not None:
@@ -541,6 +544,21 @@ def _plan(sc: Any, args: argparse.Namespace, local: list[str]) -> tuple[list[tup
         plan.append((transport.RUN, "foxglove_live"))
         expected.append((transport.RUN, "foxglove_live"))
     return plan, expected
+
+
+VIEWERS = ("recorder", "foxglove_live")  # the agents that need every message, none of them early
+
+
+def _viewer_ids(conf: Any, plan: list[tuple[str, str]]) -> dict[str, str]:
+    """A Zenoh ID for each viewer fleet up starts (``VIEWERS``), and a rule in its router's ``conf`` that sends
+    to them batched (``transport.batch_egress_to``): the poses and commands are express for the controllers, and
+    one batch each, they were a write and a wake-up each on the recorder's link.  None when fleet up is not the
+    router (its egress is not where their messages come from)."""
+    if transport.mode_of(conf) != "router":
+        return {}
+    ids = {kind: transport.new_zid() for _, kind in plan if kind in VIEWERS}
+    transport.batch_egress_to(conf, ids.values())
+    return ids
 
 
 def _agent_mode(args: argparse.Namespace, keystore: Path | None, n_agents: int, sc: Any = None) -> str | None:
@@ -997,7 +1015,9 @@ def cmd_set(args: argparse.Namespace) -> int:
         args.connect = list(connect)
         conf = transport.config_from_args(args, keys.OPERATOR, default_mode="client")
     else:
-        conf = transport.make_config("client", connect, [], args.multicast, args.connect_timeout)
+        conf = transport.make_config(
+            "client", connect, [], args.multicast, args.connect_timeout, zid=getattr(args, "id", None)
+        )
     key = reconfig.set_key(namespace)
     try:
         with transport.open_session(conf, "for fleet set") as s:

@@ -31,6 +31,30 @@ def test_robot_hole_by_stamps_from_the_start_to_the_end():
     assert r2.hole_s == 3.0
 
 
+def test_robot_holes_end_at_the_runs_stop_not_at_its_agents_slow_exit():
+    """A run of 20 s stopped at 120.0 s: every robot agent's token goes 0.7 s after (43 agents exiting at once on
+    two cores).  A robot that sent poses up to the stop has no hole; one silent for 0.8 s before the stop has that
+    one; a pose stamped after the stop still counts by its stamp; with no stop order, the end is the agent's."""
+    start = 100.0
+
+    def books(lasts: dict[str, tuple[float, ...]]) -> recorder.Books:
+        b = recorder.Books()
+        for name, extra in lasts.items():
+            r = b.robots[name] = recorder.Robot()
+            for st in [start + 0.02 * k for k in range(round((extra[0] - start) / 0.02) + 1)] + list(extra[1:]):
+                r.pose(messages.PoseMsg(st - start, 0, 0, 0, 0, 0, st), start)
+            r.ended_at = 120.7
+        return b
+
+    fleet = {"on_time": (119.96,), "silent": (119.2,), "late": (119.9, 120.5)}
+    figures = orjson.loads(books(fleet).metadata(start, 121.0, 0.5, stopped=120.0)["robots"])
+    holes = {n: f["longest_hole_s"] for n, f in figures.items()}
+    assert holes == {"on_time": pytest.approx(0.04), "silent": pytest.approx(0.8), "late": pytest.approx(0.6)}
+    assert figures["silent"]["hole_from_t"] == pytest.approx(19.2)
+    unstopped = orjson.loads(books(fleet).metadata(start, 121.0, 0.5)["robots"])
+    assert unstopped["on_time"]["longest_hole_s"] == pytest.approx(0.74)  # to its agent's end
+
+
 def test_the_recorders_decoder_rejects_what_no_robot_means():
     ok = messages.encode_pose_stamped(1.0, 1.0, 2.0, 0.5, 0.3, 0.1, 1_000_000_000)
     assert messages.decode_pose(ok).x == 1.0

@@ -108,6 +108,105 @@ def test_a_router_queues_16_batches_per_data_priority_unless_the_file_says(tmp_p
     assert _get(mine, "transport/link/tx/queue/size/data_low") == 16
 
 
+@pytest.mark.system
+def test_the_id_flag_sets_the_sessions_zenoh_id_and_a_bad_one_is_one_error(client_file):
+    conf = transport.config_from_args(_args("--id", "f1ee7"))
+    assert _get(conf, "id") == "f1ee7"
+    with transport.open_session(conf, "test") as s:
+        assert str(s.info.zid()) == "f1ee7"
+    mine = transport.make_config(None, base=transport.load_file(client_file), zid="abc")
+    assert _get(mine, "id") == "abc"  # the flag wins over a file's
+    for bad in ("0", "000", "F1EE7", "g1", "a" * 33, ""):
+        with pytest.raises(transport.ConfigError, match="--id"):
+            transport.config_from_args(_args("--id", bad))
+    ids = {transport.new_zid() for _ in range(50)}
+    assert len(ids) == 50 and all(transport.ZID.fullmatch(z) and len(z) == 32 and z[0] != "0" for z in ids)
+
+
+@pytest.mark.system
+def test_fleet_ups_router_sends_to_its_recorder_and_live_view_batched_and_keeps_a_files_rules(tmp_path):
+    from fleet import up
+
+    plan = [(transport.RUN, "recorder"), ("leader", "sim_robot"), ("f1", "follower"), (transport.RUN, "foxglove_live")]
+    f = tmp_path / "r.json5"
+    mine = {
+        "id": "mine",
+        "messages": ["put"],
+        "key_exprs": ["a/**"],
+        "flows": ["ingress"],
+        "overwrite": {"priority": "data_low"},
+    }
+    f.write_text(json.dumps({"qos": {"network": [mine]}}))
+    router = transport.make_config("router", [], ["tcp/127.0.0.1:0"], base=transport.load_file(f))
+    ids = up._viewer_ids(router, plan)
+    assert set(ids) == {"recorder", "foxglove_live"} and len(set(ids.values())) == 2
+    rules = _get(router, "qos/network")
+    assert [r["id"] for r in rules] == ["mine", transport.BATCHED_EGRESS_RULE]  # the file's kept, first
+    assert rules[0]["key_exprs"] == ["a/**"] and rules[0]["overwrite"]["priority"] == "data_low"
+    ours = rules[1]
+    assert sorted(ours["zids"]) == sorted(ids.values())
+    assert ours["flows"] == ["egress"] and ours["messages"] == ["put"] and ours["overwrite"]["express"] is False
+    up._viewer_ids(router, plan)  # again (a config reused): one rule of ours, not two
+    assert [r["id"] for r in _get(router, "qos/network")] == ["mine", transport.BATCHED_EGRESS_RULE]
+    with transport.open_session(router, "test"):  # zenoh takes it
+        pass
+    client = transport.make_config("client", ["tcp/127.0.0.1:7447"], [])
+    assert up._viewer_ids(client, plan) == {}  # not the router: its egress is not where their messages come from
+    assert not _get(client, "qos/network")
+    assert up._viewer_ids(transport.make_config("router"), plan[1:3]) == {}  # no viewer: no rule
+
+
+@pytest.mark.system
+def test_a_viewer_sent_to_batched_still_gets_every_express_message_in_order():
+    """A router with the batched-egress rule for one subscriber's Zenoh ID, over loopback TCP: that subscriber and
+    one without the rule each receive every one of an express publisher's messages, in order."""
+    import threading
+    import time
+
+    import zenoh
+
+    port = transport.free_port()
+    viewer_id = transport.new_zid()
+    router = transport.make_config("router", [], [f"tcp/127.0.0.1:{port}"])
+    transport.batch_egress_to(router, [viewer_id])
+    n = 300
+    got: dict[str, list[int]] = {"viewer": [], "other": []}
+    done = threading.Event()
+
+    def sub(name: str):
+        def on(sample) -> None:
+            got[name].append(int(sample.payload.to_bytes()))
+            if all(len(v) >= n for v in got.values()):
+                done.set()
+
+        return on
+
+    def client(zid: str | None = None):
+        return transport.make_config("client", [f"tcp/127.0.0.1:{port}"], [], zid=zid)
+
+    with (
+        transport.open_session(router, "router") as r,
+        transport.open_session(client(viewer_id), "viewer") as v,
+        transport.open_session(client(), "other") as o,
+        transport.open_session(client(), "publisher") as p,
+    ):
+        assert str(r.info.zid()) != viewer_id and str(v.info.zid()) == viewer_id
+        subs = [v.declare_subscriber("t/x", sub("viewer")), o.declare_subscriber("t/x", sub("other"))]
+        pub = p.declare_publisher("t/x", express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+        for _ in range(200):  # the subscriptions reach the publisher through the router
+            if pub.matching_status.matching:
+                break
+            time.sleep(0.05)
+        time.sleep(0.5)  # and the router's routes to both of them
+        for i in range(n):
+            pub.put(str(i))
+            if i % 10 == 0:
+                time.sleep(0.001)  # bursts of ten, as a fleet's poses come
+        assert done.wait(30), {k: len(x) for k, x in got.items()}
+        del subs
+    assert got["viewer"] == list(range(n)) and got["other"] == list(range(n))
+
+
 def test_fleet_ups_agents_are_peers_up_to_the_mesh_limit_then_clients_unless_something_else_chose(
     tmp_path, monkeypatch
 ):

@@ -190,6 +190,7 @@ class Runtime:
         self.stopping = False  # SIGINT/SIGTERM or parent gone: leave
         self.run_stopped = False  # `fleet up` ordered the robots to stop
         self.stopped_at = 0.0
+        self.stopped_wall: float | None = None  # when that order came [s since the epoch; the agent's clock]
         self.linger = STOP_LINGER_S if cfg.kind != "recorder" else 2 * STOP_LINGER_S
         self.why = ""
         self._ppid = os.getppid() if cfg.exit_with_parent else None
@@ -233,6 +234,7 @@ class Runtime:
         if not self.run_stopped:
             self.run_stopped = True
             self.stopped_at = time.monotonic()
+            self.stopped_wall = self.cfg.clock.now()
         self.wake.set()
 
     def _bad_run(self, why: str) -> None:

@@ -13,7 +13,8 @@ counted (``rejected``, by reason) and dropped; no value can end the recorder.
 Nothing lost without a word: every contract message carries ``seq`` (per publisher, from
 0, +1 a message); the recorder counts the missing numbers per channel (``lost``) and, per
 robot, the longest stretch of the run without a pose (``longest_hole_s``, by the poses'
-own stamps, from the run's start to the end of the recording or the robot agent's end).
+own stamps, from the run's start to the run's stop order, the end of the recording or the
+robot agent's end, whichever came first: after the stop no robot is due to send a pose).
 At the end it writes them to the MCAP (metadata record ``fleet_recorder``,
 ``record.RECORDER_STATS``) and to its stats JSON.
 
@@ -139,9 +140,14 @@ class Books:
             why = "other"
         self.rejected[why] = self.rejected.get(why, 0) + 1
 
-    def metadata(self, start: float, end: float, stale_after: float) -> dict[str, str]:
+    def metadata(self, start: float, end: float, stale_after: float, stopped: float | None = None) -> dict[str, str]:
+        """The figures, the robots' stretches without a pose closed at ``end`` or at the run's stop order
+        (``stopped``, when it came) [s since the epoch]."""
+        # The stretches end at the stop order: the robots stop on it and their agents then take their time to
+        # exit (0.7 s for 43 at once on two cores), which was no hole in any pose stream.
+        until = end if stopped is None else min(end, stopped)
         for r in self.robots.values():
-            r.close(end, start)
+            r.close(until, start)
         chans = {"/" + k: c.figures() for k, c in sorted(self.channels.items())}
         robots = {n: r.figures(start) for n, r in sorted(self.robots.items())}
         return {
@@ -407,7 +413,8 @@ def main(cfg: AgentConfig) -> int:
             drain()
             assert w is not None
             with contextlib.suppress(Exception):
-                w.write_metadata(record.RECORDER_STATS, books.metadata(start, time.time(), sc.fleet.stale_after))
+                figures = books.metadata(start, time.time(), sc.fleet.stale_after, rt.stopped_wall)
+                w.write_metadata(record.RECORDER_STATS, figures)
             w.close()
 
         rt.on_exit(ExitStep.CLOSE, finish)
