@@ -6,7 +6,14 @@ Every instant is passed in [s since the Unix epoch, as ``Clock.now()``]; periods
 
 - the first tick is due at the run's start;
 - a new leader pose makes a tick due ``EARLY_PERIODS`` (half a period) after the last
-  tick, or at once when the last tick had no new pose;
+  tick, or at once when the last tick had no new pose.  A pose stamped less than
+  ``SAME_POSE_PERIODS`` (a quarter period) after the one the last tick answered is no new
+  one (``new_pose``): a robot's timer pose and its command's pose a millisecond apart, each
+  answered, half a period apart, became two poses half a period apart for the next follower,
+  and so on down a chain (at 20 followers the last ones ticked at 61 Hz, a third of their
+  ticks 10 ms apart).  It is still used by the next tick, which the next pose or the timer
+  brings.  Half a period dropped too many: a late pose and the next one on time are two
+  upstream ticks, and the chain's tail fell to 48 Hz;
 - without a new pose, the timer makes a tick due ``FALLBACK_PERIODS`` (2) after the last
   tick while the follower is ``ok``, one period after it when not (so failsafes keep ticking).
 
@@ -45,6 +52,7 @@ EARLY_PERIODS = 0.5  # a new leader pose triggers a tick once this many periods 
 FALLBACK_PERIODS = 2.0  # ... and without one, the timer ticks this many periods after the last tick
 MISSED_PERIODS = 0.5  # a tick this many periods after its trigger is a missed deadline
 GAP_PERIODS = 1.5  # ticks this many periods apart are a gap
+SAME_POSE_PERIODS = 0.25  # a pose stamped within this many periods after the one the last tick answered is not new
 RATE_WEIGHT = 0.1  # the newest interval's weight in the averaged period behind rate_hz
 
 
@@ -66,6 +74,7 @@ class FollowerSchedule:
     last_tick: float | None = None  # [s since the epoch]
     last_fresh: bool = True  # the last tick had a new leader pose
     last_ok: bool = False  # the last tick's state was ``ok``
+    last_src: float | None = None  # the stamp of the pose the last tick with a new one answered [s since the epoch]
     _dt_avg: float = 0.0  # averaged interval between ticks [s]
     _ok_first: float = field(default=0.0, repr=False)  # first ``ok`` tick [s since the epoch]
     _ok_last: float = field(default=0.0, repr=False)  # last ``ok`` tick [s since the epoch]
@@ -79,15 +88,27 @@ class FollowerSchedule:
             due = min(due, self.last_tick + EARLY_PERIODS * self.period if self.last_fresh else -math.inf)
         return due
 
+    def new_pose(self, arrived: bool, stamp: float | None) -> bool:
+        """Whether a tick has a new pose to answer: one ``arrived`` since the last tick, stamped ``stamp`` [s since
+        the epoch], not less than ``SAME_POSE_PERIODS`` after the one the last tick answered (a stamp before it:
+        a robot restarted, or another robot followed; new)."""
+        if not arrived:
+            return False
+        last = self.last_src
+        return stamp is None or last is None or not 0.0 <= stamp - last < SAME_POSE_PERIODS * self.period
+
     @staticmethod
     def trigger(deadline: float, fresh: bool, received: float | None) -> float:
         """What a tick answers [s since the epoch]: its new pose's arrival ``received``, but not before the
         ``deadline`` it was due at; the deadline alone for a tick without a new pose (``fresh`` False)."""
         return max(deadline, received) if fresh and received is not None else deadline
 
-    def on_tick(self, now: float, deadline: float, fresh: bool, received: float | None, ok: bool) -> None:
+    def on_tick(
+        self, now: float, deadline: float, fresh: bool, received: float | None, ok: bool, src: float | None = None
+    ) -> None:
         """Count a tick that started at ``now``, due at ``deadline`` (from ``deadline()``), with a new leader pose
-        (``fresh``) that arrived at ``received`` [all s since the epoch]; ``ok``: the tick's state is ``ok``."""
+        (``fresh``, from ``new_pose``) stamped ``src`` that arrived at ``received`` [all s since the epoch]; ``ok``:
+        the tick's state is ``ok``."""
         if now - self.trigger(deadline, fresh, received) > MISSED_PERIODS * self.period:
             self.missed += 1
         if self.last_tick is not None:
@@ -104,6 +125,8 @@ class FollowerSchedule:
                 self._ok_first = now
             self._ok_last = now
         self.last_tick, self.last_fresh, self.last_ok = now, fresh, ok
+        if fresh:
+            self.last_src = src
 
     @property
     def ok_rate_hz(self) -> float:

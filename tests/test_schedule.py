@@ -18,6 +18,7 @@ from fleet.schedule import (
     GAP_PERIODS,
     MISSED_PERIODS,
     RATE_WEIGHT,
+    SAME_POSE_PERIODS,
     Every,
     FixedRate,
     FollowerSchedule,
@@ -41,6 +42,21 @@ def _after_ticks(*ticks: tuple[float, bool, bool]) -> FollowerSchedule:
 
 def test_the_constants_are_the_documented_ones():
     assert (EARLY_PERIODS, FALLBACK_PERIODS, MISSED_PERIODS, GAP_PERIODS, RATE_WEIGHT) == (0.5, 2.0, 0.5, 1.5, 0.1)
+    assert SAME_POSE_PERIODS == 0.25
+
+
+def test_a_pose_stamped_within_a_quarter_period_after_the_one_answered_is_not_new():
+    s = FollowerSchedule(T0, P)
+    assert s.new_pose(True, T0) and not s.new_pose(False, T0)  # nothing answered yet; nothing arrived
+    s.on_tick(T0 + 0.01, T0, True, T0 + 0.01, True, src=T0)
+    assert not s.new_pose(True, T0)  # the same pose
+    assert not s.new_pose(True, T0 + 0.125 * P)  # a robot's timer pose, then its command's: the same moment
+    assert s.new_pose(True, T0 + 0.25 * P)  # exactly a quarter period: new
+    assert s.new_pose(True, T0 - 0.01)  # stamped before it: a restarted robot, or another one followed
+    assert s.new_pose(True, None)  # no stamp to judge by: new
+    assert not s.new_pose(False, T0 + P)
+    s.on_tick(T0 + P, T0 + P, False, None, True, src=T0 + P)
+    assert s.last_src == T0  # a tick without a new pose answered none
 
 
 def test_the_first_tick_is_due_at_the_start_with_or_without_a_pose():
@@ -201,7 +217,7 @@ def _run(
     [s after the start] and the tick ``ok`` before ``ok_until``: the tick instants [s after the start], the schedule."""
     clock = FakeClock(T0)
     s = FollowerSchedule(T0, period)
-    pending = sorted(T0 + a for a in arrivals)
+    pending = sorted(T0 + a for a in arrivals)  # each pose stamped when it arrives
     count = seen = 0
     received: float | None = None
     ticks = []
@@ -209,15 +225,15 @@ def _run(
         while pending and pending[0] <= clock.now():
             received = pending.pop(0)
             count += 1
-        deadline = s.deadline(count != seen)
+        deadline = s.deadline(s.new_pose(count != seen, received))
         if clock.now() < deadline:
             # sleep_until with a wake: the next pose's arrival cuts the wait short
             clock.sleep_until(min(deadline, pending[0]) if pending else deadline)
             continue
         now = clock.now()
-        fresh = count != seen
+        fresh = s.new_pose(count != seen, received)
         seen = count
-        s.on_tick(now, deadline, fresh, received, now - T0 < ok_until)
+        s.on_tick(now, deadline, fresh, received, now - T0 < ok_until, received)
         ticks.append(now - T0)
         clock.advance(1e-3 * period)  # the tick's own work
     return ticks, s
@@ -254,6 +270,24 @@ def test_a_fake_50_hz_chain_link_misses_nothing_and_runs_at_50_hz():
     assert len(ticks) == 501 and s.ticks == 501
     assert s.missed == 0 and s.gaps == 0
     assert s.rate_hz == pytest.approx(50.0, rel=1e-6)
+
+
+def test_a_timer_pose_and_a_command_pose_a_moment_apart_are_answered_once_each_period():
+    """Every third period the leader's robot sends its timer pose and then, 0.05 periods later, its command's
+    pose: the follower answers the first and leaves the second to its next tick (the next period's pose), so it
+    ticks once a period and its own robot's poses, which the next follower answers, stay one a period."""
+    arrivals = [k * P for k in range(1, 40)] + [k * P + 0.05 * P for k in range(3, 40, 3)]
+    ticks, s = _run(arrivals, 39 * P + 0.01)
+    assert ticks == pytest.approx([k * P for k in range(40)], abs=0.002 * P)
+    assert (s.gaps, s.missed) == (0, 0)
+
+
+def test_poses_a_third_of_a_period_apart_are_each_new():
+    """A late pose and the next on time (a third of a period apart): two upstream ticks, each answered."""
+    arrivals = [k * P for k in range(1, 10)] + [10.67 * P] + [k * P for k in range(11, 20)]
+    ticks, _ = _run(arrivals, 19 * P + 0.01)
+    late = [round(t / P, 2) for t in ticks if 9.5 * P < t < 12.5 * P]
+    assert late == [10.67, 11.17, 12.0]  # the late one at once, the next half a period after it, then on time
 
 
 def test_a_late_leader_pose_is_a_gap_not_a_missed_deadline_and_is_used_when_it_comes():

@@ -187,6 +187,12 @@ class Links:
         """What a tick answers: a new leader pose, or, while reattached, a new pose of the robot it follows."""
         return self.lead.count + sum(a[1].count for a in self.above if a[0] == anchor)
 
+    def stamp(self, anchor: str | None) -> float | None:
+        """The stamp of the newest pose of those ``count`` counts: the leader's, or while reattached the robot's it
+        follows [s since the epoch]."""
+        p = next((a[1].value for a in self.above if a[0] == anchor), None) if anchor is not None else self.lead.value
+        return p.stamp if p is not None else None
+
 
 @dataclass
 class Changes:
@@ -352,8 +358,10 @@ def main(cfg: AgentConfig) -> int:
                 links = changes.due(now, core, links)
                 if links is not old:
                     anchor, seen = None, -1  # the new leader's pose is new to this follower
+                    sched.last_src = None
             count = links.count(anchor)
-            fresh, seen = count != seen, count
+            src = links.stamp(anchor)
+            fresh, seen = sched.new_pose(count != seen, src), count
             lead, top = links.lead, links.top
             lp = lead.value
             nbs = (
@@ -381,10 +389,11 @@ def main(cfg: AgentConfig) -> int:
             if now_anchor != anchor:
                 anchor = now_anchor
                 links.follow(anchor, rt.wake)
+                sched.last_src = None  # another robot's stamps
             _after_tick(lead, lp, fresh, clock.now(), hop_in_ms, react_ms)
             if t.record is not None:
                 form_pub.put(messages.encode_formation(t.record, form_seq()))
-            sched.on_tick(now, deadline, fresh, lead.received, t.state == OK)
+            sched.on_tick(now, deadline, fresh, lead.received, t.state == OK, src)
             if every.due(now, t.state):
                 st = status(name, core.leader, start, now, t, sched, rej.count)
                 st_pub.put(messages.encode_status(st._replace(seq=st_seq())))
@@ -399,7 +408,7 @@ def main(cfg: AgentConfig) -> int:
                 if not hot.on or changes.pending is not None:
                     return False  # exiting, or a formation change to apply: the loop's
                 now = clock.now()
-                deadline = sched.deadline(new_pose=links.count(anchor) != seen)
+                deadline = sched.deadline(new_pose=sched.new_pose(links.count(anchor) != seen, links.stamp(anchor)))
                 if now < deadline:
                     return False  # half a period since the last tick not yet passed: the loop waits for it
                 tick(now, deadline)
@@ -411,7 +420,7 @@ def main(cfg: AgentConfig) -> int:
         while rt.check():
             with lock:
                 changes.poll(core, links, s, alive)  # a formation change announced: ready its links
-                deadline = sched.deadline(new_pose=links.count(anchor) != seen)
+                deadline = sched.deadline(new_pose=sched.new_pose(links.count(anchor) != seen, links.stamp(anchor)))
                 due = clock.now() >= deadline and rt.check()
                 if due:
                     tick(clock.now(), deadline)  # the timer's tick, or a pose the callback left to the loop
