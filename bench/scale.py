@@ -16,7 +16,10 @@ echelons behind the leader, a tree) and each N of ``--sizes`` (followers), runs 
   RSS [MB] of each agent kind, the mean CPU and the largest RSS over the agents of that kind.
 
 A size holds when `fleet up` exits 0, every agent reports, missed_frac < 1 %, every follower
-ticks at 98 % of the rate or more and, recording on, the recorder lost under 1 %.  Each (shape,
+ticks at 98 % of the rate or more and, recording on, the recorder lost under 1 %.  ``holds_without_gaps``
+is the stricter reading of a deadline read off the recording alone: it also wants under 1 % of the intervals
+between ticks over 1.5 periods (``rec_late_frac``, or ``gap_frac`` with the recorder off), where a late
+upstream robot counts at every follower below it.  Each (shape,
 recorder) goes up the sizes until the first that fails.  With ``--before DIR`` (an older build's tree) each size also runs on that build, alternating
 which goes first, until both builds have failed.  ``--agent-modes`` (``auto``, ``peer``, ``client``) runs each
 size with the agents' Zenoh mode forced (``auto``: fleet up's choice, peers up to ``fleet.up.MESH_MAX_AGENTS``
@@ -116,6 +119,10 @@ def one(
         and len(stats) == expected
         and (not recorder or (r["rec_lost_frac"] is not None and r["rec_lost_frac"] < 0.01))
     )
+    # The stricter reading: a deadline read off the recording alone (no trigger there) is a record more than 1.5
+    # periods after the one before, so a late upstream robot counts at every follower below it.
+    late = r["rec_late_frac"] if recorder else r["gap_frac"]
+    r["holds_without_gaps"] = r["holds"] and late is not None and late < 0.01
     return r
 
 
