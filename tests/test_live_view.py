@@ -3,6 +3,7 @@ protocol; `fleet up` recordings carry the Foxglove scene; a recording cut short 
 recorder still reads with `fleet report` and `fleet plot`."""
 
 import asyncio
+import itertools
 import json
 import os
 import signal
@@ -84,15 +85,19 @@ def test_fleet_up_foxglove_serves_the_scene_live(tmp_path):
     assert {"t", "x", "y", "theta", "v", "w"} <= set(pose)
 
     # The recording of the same run carries the scene, decodable with Foxglove's published schemas.
-    n = 0
+    # A scene draws the robots heard from so far: the first ones may lack a robot whose first pose the recorder
+    # had not read yet; a robot once drawn stays, and from the first scene with every robot on, each has them all.
+    robots = {f"robot/{r}" for r in ROBOTS}
+    drawn: list[set[str]] = []
     with open(out / "run.mcap", "rb") as f:
         for schema, _ch, _m, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
             topics=["/fleet/scene"]
         ):
             assert schema.name == "foxglove.SceneUpdate"
-            assert {e.id for e in decoded.entities} >= {f"robot/{r}" for r in ROBOTS}
-            n += 1
-    assert n >= 40  # 10 Hz over an 8 s run
+            drawn.append({e.id for e in decoded.entities} & robots)
+    assert len(drawn) >= 40  # 10 Hz over an 8 s run
+    assert robots in drawn, drawn
+    assert all(a <= b for a, b in itertools.pairwise(drawn)), drawn  # none drops out once drawn
 
 
 def test_report_and_plot_read_a_recording_whose_recorder_was_killed(tmp_path):
