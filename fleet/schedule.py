@@ -14,13 +14,18 @@ Every instant is passed in [s since the Unix epoch, as ``Clock.now()``]; periods
   ticks 10 ms apart).  It is still used by the next tick, which the next pose or the timer
   brings.  Half a period dropped too many: a late pose and the next one on time are two
   upstream ticks, and the chain's tail fell to 48 Hz;
-- without a new pose, the timer makes a tick due ``FALLBACK_PERIODS`` (2) after the last
+- without a new pose, the timer makes a tick due ``FALLBACK_PERIODS`` (1.4) after the last
   tick while the follower is ``ok``, one period after it when not (so failsafes keep ticking).
+  1.4 periods is under a gap's 1.5: a late leader pose is bridged by the timer's tick (on the
+  poses extrapolated to its instant) before the follower's robot goes a gap without a command.
+  The late pose, when it comes less than ``EARLY_PERIODS`` after that tick, is no new one
+  (``new_pose``): the next tick uses it.  Answered at once, it made two ticks a few ms apart,
+  two poses for the next follower, and the doubled ticks ran down the chain (the timer waited
+  two periods for that reason until the fourth round of docs/performance.md; there a chain of
+  20 had 1.3-2.5 % of its intervals over 1.5 periods, and with this rule 0.03-0.11 %).
 
   A chain thus runs leaders first within one period, like the simulator, and the leader
-  pose -> cmd_vel path waits on no timer.  The timer waits two periods, not one, so a late
-  leader pose is used when it comes rather than doubling the tick rate (which, down a long
-  chain, feeds on itself).
+  pose -> cmd_vel path waits on no timer.
 - a tick's trigger is the later of the instant it was due and its new pose's arrival (the
   due instant alone when it has no new pose); a tick that starts more than
   ``MISSED_PERIODS`` (half a period) after its trigger is a missed deadline.  An upstream
@@ -49,7 +54,7 @@ import math
 from dataclasses import dataclass, field
 
 EARLY_PERIODS = 0.5  # a new leader pose triggers a tick once this many periods have passed since the last one ...
-FALLBACK_PERIODS = 2.0  # ... and without one, the timer ticks this many periods after the last tick
+FALLBACK_PERIODS = 1.4  # ... and without one, the timer ticks this many periods after the last (ok) tick: < GAP
 MISSED_PERIODS = 0.5  # a tick this many periods after its trigger is a missed deadline
 GAP_PERIODS = 1.5  # ticks this many periods apart are a gap
 SAME_POSE_PERIODS = 0.25  # a pose stamped within this many periods after the one the last tick answered is not new
@@ -75,6 +80,7 @@ class FollowerSchedule:
     last_fresh: bool = True  # the last tick had a new leader pose
     last_ok: bool = False  # the last tick's state was ``ok``
     last_src: float | None = None  # the stamp of the pose the last tick with a new one answered [s since the epoch]
+    last_bridge: bool = False  # the last tick was the timer's, ok, with no pose come since the tick before
     _dt_avg: float = 0.0  # averaged interval between ticks [s]
     _ok_first: float = field(default=0.0, repr=False)  # first ``ok`` tick [s since the epoch]
     _ok_last: float = field(default=0.0, repr=False)  # last ``ok`` tick [s since the epoch]
@@ -88,12 +94,17 @@ class FollowerSchedule:
             due = min(due, self.last_tick + EARLY_PERIODS * self.period if self.last_fresh else -math.inf)
         return due
 
-    def new_pose(self, arrived: bool, stamp: float | None) -> bool:
-        """Whether a tick has a new pose to answer: one ``arrived`` since the last tick, stamped ``stamp`` [s since
-        the epoch], not less than ``SAME_POSE_PERIODS`` after the one the last tick answered (a stamp before it:
-        a robot restarted, or another robot followed; new)."""
+    def new_pose(self, arrived: bool, stamp: float | None, received: float | None = None) -> bool:
+        """Whether a tick has a new pose to answer: one ``arrived`` since the last tick, stamped ``stamp`` and
+        received at ``received`` [s since the epoch]; not one stamped less than ``SAME_POSE_PERIODS`` after the one
+        the last tick answered (a stamp before it: a robot restarted, or another robot followed; new), nor the
+        first one received less than ``EARLY_PERIODS`` after an ``ok`` tick of the timer with no pose (which stood
+        in for it)."""
         if not arrived:
             return False
+        t = self.last_tick
+        if self.last_bridge and t is not None and received is not None and received - t < EARLY_PERIODS * self.period:
+            return False  # the late pose the timer's tick bridged: the next tick uses it
         last = self.last_src
         return stamp is None or last is None or not 0.0 <= stamp - last < SAME_POSE_PERIODS * self.period
 
@@ -104,11 +115,18 @@ class FollowerSchedule:
         return max(deadline, received) if fresh and received is not None else deadline
 
     def on_tick(
-        self, now: float, deadline: float, fresh: bool, received: float | None, ok: bool, src: float | None = None
+        self,
+        now: float,
+        deadline: float,
+        fresh: bool,
+        received: float | None,
+        ok: bool,
+        src: float | None = None,
+        arrived: bool | None = None,
     ) -> None:
         """Count a tick that started at ``now``, due at ``deadline`` (from ``deadline()``), with a new leader pose
         (``fresh``, from ``new_pose``) stamped ``src`` that arrived at ``received`` [all s since the epoch]; ``ok``:
-        the tick's state is ``ok``."""
+        the tick's state is ``ok``; ``arrived``: a pose came since the last tick, new or not (default ``fresh``)."""
         if now - self.trigger(deadline, fresh, received) > MISSED_PERIODS * self.period:
             self.missed += 1
         if self.last_tick is not None:
@@ -124,6 +142,8 @@ class FollowerSchedule:
             if self.ok_ticks == 1:
                 self._ok_first = now
             self._ok_last = now
+        # a timer's tick in place of a late pose (not the first tick, at the start: no pose was due yet)
+        self.last_bridge = ok and self.last_tick is not None and not (fresh if arrived is None else arrived)
         self.last_tick, self.last_fresh, self.last_ok = now, fresh, ok
         if fresh:
             self.last_src = src

@@ -41,7 +41,8 @@ def _after_ticks(*ticks: tuple[float, bool, bool]) -> FollowerSchedule:
 
 
 def test_the_constants_are_the_documented_ones():
-    assert (EARLY_PERIODS, FALLBACK_PERIODS, MISSED_PERIODS, GAP_PERIODS, RATE_WEIGHT) == (0.5, 2.0, 0.5, 1.5, 0.1)
+    assert (EARLY_PERIODS, FALLBACK_PERIODS, MISSED_PERIODS, GAP_PERIODS, RATE_WEIGHT) == (0.5, 1.4, 0.5, 1.5, 0.1)
+    assert FALLBACK_PERIODS < GAP_PERIODS  # a timer tick on time is no gap
     assert SAME_POSE_PERIODS == 0.25
 
 
@@ -77,9 +78,9 @@ def test_a_new_pose_after_a_tick_without_one_is_due_at_once():
     assert s.deadline(new_pose=True) == -math.inf  # before any instant: the loop ticks at once
 
 
-def test_without_a_new_pose_the_timer_is_due_two_periods_after_an_ok_tick():
+def test_without_a_new_pose_the_timer_is_due_1_4_periods_after_an_ok_tick():
     s = _after_ticks((0.0, True, True))
-    assert s.deadline(new_pose=False) == T0 + 2 * P
+    assert s.deadline(new_pose=False) == T0 + 1.4 * P
 
 
 def test_without_a_new_pose_the_timer_is_due_one_period_after_a_tick_that_was_not_ok():
@@ -90,7 +91,7 @@ def test_without_a_new_pose_the_timer_is_due_one_period_after_a_tick_that_was_no
 def test_the_deadline_follows_the_last_tick_not_the_first():
     s = _after_ticks((0.0, True, True), (P, True, True), (2 * P, True, True))
     assert s.deadline(new_pose=True) == T0 + 2.5 * P
-    assert s.deadline(new_pose=False) == T0 + 4 * P
+    assert s.deadline(new_pose=False) == T0 + 2 * P + 1.4 * P
 
 
 # --------------------------------------------------------------------------- missed deadlines
@@ -154,11 +155,20 @@ def test_a_gap_is_more_than_one_and_a_half_periods_between_ticks():
 
 
 def test_a_gap_is_not_a_missed_deadline():
-    """A leader that stops publishing makes gaps; the timer ticks on time, so nothing is missed."""
+    """A pose 1.6 periods after the last tick, answered as it comes: a gap (the timer's tick due at 1.4 periods did
+    not run first, its process not scheduled), and no missed deadline (the pose was answered at once)."""
+    s = _after_ticks((0.0, True, True))
+    due = s.deadline(new_pose=False)
+    assert due == T0 + 1.4 * P
+    s.on_tick(T0 + 1.6 * P, due, True, T0 + 1.6 * P, True, src=T0 + 1.6 * P)
+    assert (s.gaps, s.missed) == (1, 0)
+
+
+def test_the_timers_tick_on_time_is_no_gap_and_no_missed_deadline():
     s = _after_ticks((0.0, True, True))
     due = s.deadline(new_pose=False)
     s.on_tick(due, due, False, None, True)
-    assert (s.gaps, s.missed) == (1, 0)
+    assert (s.gaps, s.missed) == (0, 0)
 
 
 # --------------------------------------------------------------------------- rates
@@ -225,15 +235,16 @@ def _run(
         while pending and pending[0] <= clock.now():
             received = pending.pop(0)
             count += 1
-        deadline = s.deadline(s.new_pose(count != seen, received))
+        deadline = s.deadline(s.new_pose(count != seen, received, received))
         if clock.now() < deadline:
             # sleep_until with a wake: the next pose's arrival cuts the wait short
             clock.sleep_until(min(deadline, pending[0]) if pending else deadline)
             continue
         now = clock.now()
-        fresh = s.new_pose(count != seen, received)
+        came = count != seen
+        fresh = s.new_pose(came, received, received)
         seen = count
-        s.on_tick(now, deadline, fresh, received, now - T0 < ok_until, received)
+        s.on_tick(now, deadline, fresh, received, now - T0 < ok_until, received, came)
         ticks.append(now - T0)
         clock.advance(1e-3 * period)  # the tick's own work
     return ticks, s
@@ -257,11 +268,11 @@ def test_poses_at_four_times_the_rate_tick_every_half_period():
     assert [round((b - a) / P, 2) for a, b in itertools.pairwise(ticks[1:])][:30] == [0.5] * 30
 
 
-def test_without_poses_the_timer_ticks_every_two_periods_while_ok_then_every_period():
+def test_without_poses_the_timer_ticks_every_1_4_periods_while_ok_then_every_period():
     ticks = _run_follower([], 20 * P, ok_until=8 * P)
     dts = [round((b - a) / P, 2) for a, b in itertools.pairwise(ticks)]
-    # ok at 0, 2, 4 and 6 periods; the tick just after 8 periods is not ok: every period from it on
-    assert dts[:4] == [2.0] * 4 and set(dts[4:]) == {1.0} and len(dts) > 10
+    # ok at 0, 1.4, ..., 7.0 periods; the tick just after 8 periods (8.4) is not ok: every period from it on
+    assert dts[:6] == [1.4] * 6 and set(dts[6:]) == {1.0} and len(dts) > 10
 
 
 def test_a_fake_50_hz_chain_link_misses_nothing_and_runs_at_50_hz():
@@ -282,21 +293,39 @@ def test_a_timer_pose_and_a_command_pose_a_moment_apart_are_answered_once_each_p
     assert (s.gaps, s.missed) == (0, 0)
 
 
-def test_poses_a_third_of_a_period_apart_are_each_new():
-    """A late pose and the next on time (a third of a period apart): two upstream ticks, each answered."""
-    arrivals = [k * P for k in range(1, 10)] + [10.67 * P] + [k * P for k in range(11, 20)]
-    ticks, _ = _run(arrivals, 19 * P + 0.01)
+def test_a_late_pose_and_the_next_on_time_are_each_answered():
+    """The pose due at 10 periods comes 0.35 periods late, before the timer: it is answered at once, and the next
+    one (0.65 periods after it: another upstream tick) half a period after that tick."""
+    arrivals = [k * P for k in range(1, 10)] + [10.35 * P] + [k * P for k in range(11, 20)]
+    ticks, s = _run(arrivals, 19 * P + 0.01)
     late = [round(t / P, 2) for t in ticks if 9.5 * P < t < 12.5 * P]
-    assert late == [10.67, 11.17, 12.0]  # the late one at once, the next half a period after it, then on time
+    assert late == [10.35, 11.0, 12.0]
+    assert (s.gaps, s.missed) == (0, 0)
 
 
-def test_a_late_leader_pose_is_a_gap_not_a_missed_deadline_and_is_used_when_it_comes():
-    """The pose due at 5 periods comes 0.75 periods late (an upstream hiccup): the timer, 2 periods after the
-    last tick, does not tick before it, and the follower answers it at once."""
+def test_a_late_leader_pose_is_bridged_by_the_timer_and_used_by_the_next_tick():
+    """The pose due at 5 periods comes 0.75 periods late (an upstream hiccup) and the one due at 6 not at all: the
+    timer ticks 1.4 periods after the last tick, before the follower's robot goes a gap without a command; the
+    late pose, coming less than half a period after that tick, is not answered on its own (answered, it made two
+    ticks a moment apart, which doubled down a chain): the timer's next tick uses it, and the pose at 7 periods
+    is answered as it comes."""
     arrivals = [k * P for k in range(1, 5)] + [5.75 * P] + [k * P for k in range(7, 10)]
     ticks, s = _run(arrivals, 9 * P + 0.01)
-    assert 5.75 * P in ticks and not any(4 * P + 0.01 < t < 5.75 * P for t in ticks)
-    assert (s.gaps, s.missed) == (1, 0)
+    got = [round(t / P, 3) for t in ticks if 4.5 * P < t < 7.5 * P]
+    assert got == [5.4, 6.8, 7.0]
+    assert (s.gaps, s.missed) == (0, 0)
+
+
+def test_only_the_first_pose_after_a_timer_tick_with_none_is_bridged():
+    s = _after_ticks((0.0, True, True))
+    s.on_tick(T0 + 1.4 * P, T0 + 1.4 * P, False, None, True, arrived=False)  # the timer's, no pose since
+    assert not s.new_pose(True, T0 + 1.7 * P, T0 + 1.7 * P)  # within half a period of it: bridged
+    assert s.new_pose(True, T0 + 1.9 * P, T0 + 1.9 * P)  # half a period after it: new
+    s.on_tick(T0 + 2.8 * P, T0 + 2.8 * P, False, T0 + 1.7 * P, True, arrived=True)  # the timer's, with that pose
+    assert s.new_pose(True, T0 + 3.0 * P, T0 + 3.0 * P)  # not bridged again: answered
+    t = _after_ticks((0.0, True, True))
+    t.on_tick(T0 + P, T0 + P, False, None, False, arrived=False)  # a failsafe's timer tick (not ok)
+    assert t.new_pose(True, T0 + 1.1 * P, T0 + 1.1 * P)  # a pose that comes is answered at once
 
 
 # --------------------------------------------------------------------------- the leader's fixed rate

@@ -5,9 +5,11 @@ liveliness tokens; publishes ``cmd_vel``, its formation record and its status.
 
 Timing (``fleet.schedule.FollowerSchedule``, where each rule is written and tested): a
 tick runs as soon as a new leader pose arrives, if at least half a period has passed
-since the last tick (at once if the last tick had no new pose), or on a timer 2 periods
-after the last tick when no pose comes (so failsafes keep ticking; one period when not
-``ok``).  A chain thus runs leaders first within one period, like the simulator, and the
+since the last tick (at once if the last tick had no new pose), or on a timer 1.4 periods
+after the last tick when no pose comes (so a late pose is bridged before it is a gap, and
+failsafes keep ticking; one period when not ``ok``); a pose stamped within a quarter period of
+the one it answered, or one that comes within half a period after such a timer tick, waits
+for the next tick.  A chain thus runs leaders first within one period, like the simulator, and the
 leader pose -> cmd_vel path waits on no timer: the command goes out before the tick's
 formation record, status and figures.  The hot path has no thread hand-off: a new leader pose
 whose tick is due runs the tick in Zenoh's callback itself (``HotWake``); the loop runs the
@@ -187,11 +189,12 @@ class Links:
         """What a tick answers: a new leader pose, or, while reattached, a new pose of the robot it follows."""
         return self.lead.count + sum(a[1].count for a in self.above if a[0] == anchor)
 
-    def stamp(self, anchor: str | None) -> float | None:
-        """The stamp of the newest pose of those ``count`` counts: the leader's, or while reattached the robot's it
-        follows [s since the epoch]."""
-        p = next((a[1].value for a in self.above if a[0] == anchor), None) if anchor is not None else self.lead.value
-        return p.stamp if p is not None else None
+    def newest(self, anchor: str | None) -> tuple[float | None, float | None]:
+        """The stamp and the arrival of the newest pose of those ``count`` counts: the leader's, or while reattached
+        the robot's it follows [s since the epoch]."""
+        lt = next((a[1] for a in self.above if a[0] == anchor), None) if anchor is not None else self.lead
+        p = lt.value if lt is not None else None
+        return (p.stamp, lt.received) if p is not None and lt is not None else (None, None)
 
 
 @dataclass
@@ -360,8 +363,9 @@ def main(cfg: AgentConfig) -> int:
                     anchor, seen = None, -1  # the new leader's pose is new to this follower
                     sched.last_src = None
             count = links.count(anchor)
-            src = links.stamp(anchor)
-            fresh, seen = sched.new_pose(count != seen, src), count
+            src, received = links.newest(anchor)
+            came = count != seen
+            fresh, seen = sched.new_pose(came, src, received), count
             lead, top = links.lead, links.top
             lp = lead.value
             nbs = (
@@ -393,7 +397,7 @@ def main(cfg: AgentConfig) -> int:
             _after_tick(lead, lp, fresh, clock.now(), hop_in_ms, react_ms)
             if t.record is not None:
                 form_pub.put(messages.encode_formation(t.record, form_seq()))
-            sched.on_tick(now, deadline, fresh, lead.received, t.state == OK, src)
+            sched.on_tick(now, deadline, fresh, lead.received, t.state == OK, src, came)
             if every.due(now, t.state):
                 st = status(name, core.leader, start, now, t, sched, rej.count)
                 st_pub.put(messages.encode_status(st._replace(seq=st_seq())))
@@ -408,7 +412,7 @@ def main(cfg: AgentConfig) -> int:
                 if not hot.on or changes.pending is not None:
                     return False  # exiting, or a formation change to apply: the loop's
                 now = clock.now()
-                deadline = sched.deadline(new_pose=sched.new_pose(links.count(anchor) != seen, links.stamp(anchor)))
+                deadline = sched.deadline(new_pose=sched.new_pose(links.count(anchor) != seen, *links.newest(anchor)))
                 if now < deadline:
                     return False  # half a period since the last tick not yet passed: the loop waits for it
                 tick(now, deadline)
@@ -420,7 +424,7 @@ def main(cfg: AgentConfig) -> int:
         while rt.check():
             with lock:
                 changes.poll(core, links, s, alive)  # a formation change announced: ready its links
-                deadline = sched.deadline(new_pose=sched.new_pose(links.count(anchor) != seen, links.stamp(anchor)))
+                deadline = sched.deadline(new_pose=sched.new_pose(links.count(anchor) != seen, *links.newest(anchor)))
                 due = clock.now() >= deadline and rt.check()
                 if due:
                     tick(clock.now(), deadline)  # the timer's tick, or a pose the callback left to the loop
