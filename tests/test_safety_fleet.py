@@ -137,7 +137,10 @@ def test_siblings_that_hear_each_other_only_by_beacon_keep_apart(tmp_path):
         assert beacons, f"{robot}: no beacon heard"
         span = max(beacons) - min(beacons)
         assert span > duration / 2, (robot, span)
-        assert len(beacons) <= span / 0.1 + 2, (robot, len(beacons), span)  # the grid's instants and the final one
+        # At most one beacon per grid instant, each in [instant, instant + 0.1 s): from the first to the last grid
+        # beacon lie fewer than span / 0.1 + 2 instants (the first may come up to 0.1 s after its own), and then the
+        # final one.  (+ 2 with <= failed once: 126 beacons over a span of 12.39992 s.)
+        assert len(beacons) < span / 0.1 + 3, (robot, len(beacons), span)
         assert len(poses) >= 3 * len(beacons), (robot, len(poses), len(beacons))
     rec = record.read(out / "run.mcap")
     ap = report.closest_approach(rec)
