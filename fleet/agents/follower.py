@@ -352,15 +352,7 @@ def main(cfg: AgentConfig) -> int:
         anchor: str | None = None  # the robot above that it follows while reattached
         seen = links.count(anchor)
 
-        # A callback's tick leaves what can wait (``tick``) to the loop (``later``), and the loop leaves what that
-        # sends to the next callback's tick (``outbox``: (publisher, payload), put after its command).
-        later: list[Callable[[], None]] = []
-        outbox: list[tuple[Any, bytes]] = []
-
-        def send_out() -> None:
-            for pub, data in outbox:
-                pub.put(data)
-            outbox.clear()
+        later: list[Callable[[], None]] = []  # what the callback's ticks left to the loop (``tick``)
 
         def tick(now: float, deadline: float, in_callback: bool = False) -> None:
             """One tick at ``now``, due at ``deadline`` [s since the epoch]; the caller holds ``lock``.  A formation
@@ -368,11 +360,10 @@ def main(cfg: AgentConfig) -> int:
 
             ``in_callback``: in Zenoh's callback of the leader pose.  An agent's one Zenoh worker also writes what
             it sends (``transport.ZENOH_RUNTIME``), so the command goes out only once the callback returns: what
-            the callback did after the put was the command's delay.  What can wait (the stats, the formation
-            record, the status, the neighbours' refresh) is left to the loop's next wake-up (``later``), and
-            what that makes to send is put by the next tick, after its command (``outbox``): a put from the
-            loop's thread wakes the Zenoh worker once more per tick (a follower's CPU rose by 15-20 % at 20
-            followers when the loop put them)."""
+            the callback does after the put is the command's delay.  It still puts what the tick made (the
+            reference, the formation record, the status: a put from the loop's thread would wake the Zenoh
+            worker once more per tick), and leaves what sends nothing to the loop's next wake-up (``later``):
+            the neighbours' refresh, the decoding of its robot's pose that answers the command, the stats."""
             nonlocal links, anchor, seen
             # ---- hot path: the new leader pose -> cmd_vel; nothing that can wait comes before the put
             if changes.pending is not None:
@@ -403,10 +394,9 @@ def main(cfg: AgentConfig) -> int:
             if rt.run_stopped:
                 t = stopped(t, core)
             cmd_pub.put(messages.encode_cmd(t.v, t.w, ns(now), ns(lp.stamp) if lp is not None else None, cmd_seq()))
-            put_at = clock.now()
-            send_out()  # the records and statuses of the ticks before, in their order
+            put_at, got_at = clock.now(), lead.received  # when it went, and when the pose it answers came
             # ---- after the put: what the next follower's tick reads (this one's reference), what the next tick of
-            # this one needs (its anchor, its schedule)
+            # this one needs (its anchor, its schedule), what the tick made (its record, its status)
             r = core.reference() if t.state == OK and ref_pub is not None else None
             if r is not None and ref_pub is not None:
                 ref_pub.put(messages.encode_pose_stamped(r.t, r.x, r.y, r.theta, r.v, r.w, ns(now), ref_seq()))
@@ -417,19 +407,19 @@ def main(cfg: AgentConfig) -> int:
                 links.follow(anchor, rt.wake)
                 sched.last_src = None  # another robot's stamps
             sched.on_tick(now, deadline, fresh, lead.received, t.state == OK, src, came)
+            if rec is not None:
+                form_pub.put(messages.encode_formation(rec, form_seq()))
+            if every.due(now, t.state):
+                st = status(name, core.leader, start, now, t, sched, rej.count)
+                st_pub.put(messages.encode_status(st._replace(seq=st_seq())))
 
-            def rest() -> None:  # what can wait: done before the next tick, by the loop when in a callback
-                _after_tick(lead, lp, fresh, put_at, hop_in_ms, react_ms)
-                if rec is not None:
-                    outbox.append((form_pub, messages.encode_formation(rec, form_seq())))
-                if every.due(now, t.state):
-                    st = status(name, core.leader, start, now, t, sched, rej.count)
-                    outbox.append((st_pub, messages.encode_status(st._replace(seq=st_seq()))))
+            def rest() -> None:  # what sends nothing: done before the next tick, by the loop when in a callback
+                _after_tick(got_at, lp, fresh, put_at, hop_in_ms, react_ms)
                 book.refresh()  # the neighbours for the next tick (moved to its instant by their stamps)
+                own.poll()  # its robot's pose that answers this command, decoded now, not at the next tick
 
             if not in_callback:
                 rest()
-                send_out()
                 return
             # No need to wake the loop for it: its timer wakes it within 1.4 periods of this tick, and a second
             # callback tick before that does (docs/performance.md, "Fifth round").
@@ -472,18 +462,18 @@ def main(cfg: AgentConfig) -> int:
                 clock.sleep_until(deadline, rt.wake)
                 rt.wake.clear()  # woken by a pose, a signal or the deadline: decide again
         with lock:
-            catch_up()  # the last callback tick's record and status, before the exit's
-            send_out()
+            catch_up()  # the last callback tick's stats
         return 0
 
 
 def _after_tick(
-    lead: transport.Latest, lp: PoseMsg | None, fresh: bool, now: float, hop_in_ms: list[float], react_ms: list[float]
+    received: float | None, lp: PoseMsg | None, fresh: bool, now: float, hop_in_ms: list[float], react_ms: list[float]
 ) -> None:
-    """Where the leader pose -> cmd_vel time went: transport in, then this process [ms]."""
-    if fresh and lp is not None and lead.received is not None:
-        hop_in_ms.append((lead.received - lp.stamp) * 1e3)
-        react_ms.append((now - lead.received) * 1e3)
+    """Where the leader pose -> cmd_vel time went: transport in (the pose ``lp`` ``received`` then), then this
+    process until the put at ``now`` [s since the epoch; the lists in ms]."""
+    if fresh and lp is not None and received is not None:
+        hop_in_ms.append((received - lp.stamp) * 1e3)
+        react_ms.append((now - received) * 1e3)
 
 
 if __name__ == "__main__":
