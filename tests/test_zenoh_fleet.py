@@ -102,7 +102,7 @@ def _holds_formation_close_to_sim(scn: str, tmp_path: Path, duration: float) -> 
             continue
         assert_holds_like_sim(up, ref, sc, r.name, duration)
         assert up.formations[r.name]["state"][-1] == "stopped", r.name
-        # the records a tick in the callback leaves to the loop, and the loop to the next tick, keep their order
+        # its records in the order its ticks made them (a seq never goes back), whichever thread ticked
         key = "/" + transport.Keys(sc.fleet.namespace).formation(r.name)
         assert up.recorder["channels"][key]["restarts"] == 0, r.name
 

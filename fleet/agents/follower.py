@@ -75,9 +75,8 @@ def status(
 class HotWake:
     """What a new leader pose sets (``transport.Latest``'s ``event``): ``tick`` (the follower's, once its run
     started) runs the tick right there in Zenoh's callback thread when it is due, so the pose -> cmd_vel path
-    has no thread hand-off (what can wait is left to the loop: ``tick``'s ``in_callback``); when it is not due
-    (half a period since the last tick has not passed: ``fleet.schedule``), or a tick is running, it wakes the
-    loop (``wake``), which runs it at its due instant.
+    has no thread hand-off; when it is not due (half a period since the last tick has not passed:
+    ``fleet.schedule``), or a tick is running, it wakes the loop (``wake``), which runs it at its due instant.
     The loop keeps the timer (the failsafes' ticks without a pose) and everything else that wakes it."""
 
     def __init__(self, wake: threading.Event) -> None:
@@ -352,18 +351,9 @@ def main(cfg: AgentConfig) -> int:
         anchor: str | None = None  # the robot above that it follows while reattached
         seen = links.count(anchor)
 
-        later: list[Callable[[], None]] = []  # what the callback's ticks left to the loop (``tick``)
-
-        def tick(now: float, deadline: float, in_callback: bool = False) -> None:
+        def tick(now: float, deadline: float) -> None:
             """One tick at ``now``, due at ``deadline`` [s since the epoch]; the caller holds ``lock``.  A formation
-            change (declaring and undeclaring subscribers) is taken by the loop only, never in a callback.
-
-            ``in_callback``: in Zenoh's callback of the leader pose.  An agent's one Zenoh worker also writes what
-            it sends (``transport.ZENOH_RUNTIME``), so the command goes out only once the callback returns: what
-            the callback does after the put is the command's delay.  It still puts what the tick made (the
-            reference, the formation record, the status: a put from the loop's thread would wake the Zenoh
-            worker once more per tick), and leaves what sends nothing to the loop's next wake-up (``later``):
-            the neighbours' refresh, the decoding of its robot's pose that answers the command, the stats."""
+            change (declaring and undeclaring subscribers) is taken by the loop only, never in a callback."""
             nonlocal links, anchor, seen
             # ---- hot path: the new leader pose -> cmd_vel; nothing that can wait comes before the put
             if changes.pending is not None:
@@ -394,9 +384,7 @@ def main(cfg: AgentConfig) -> int:
             if rt.run_stopped:
                 t = stopped(t, core)
             cmd_pub.put(messages.encode_cmd(t.v, t.w, ns(now), ns(lp.stamp) if lp is not None else None, cmd_seq()))
-            put_at, got_at = clock.now(), lead.received  # when it went, and when the pose it answers came
-            # ---- after the put: what the next follower's tick reads (this one's reference), what the next tick of
-            # this one needs (its anchor, its schedule), what the tick made (its record, its status)
+            # ---- after the put
             r = core.reference() if t.state == OK and ref_pub is not None else None
             if r is not None and ref_pub is not None:
                 ref_pub.put(messages.encode_pose_stamped(r.t, r.x, r.y, r.theta, r.v, r.w, ns(now), ref_seq()))
@@ -406,31 +394,14 @@ def main(cfg: AgentConfig) -> int:
                 anchor = now_anchor
                 links.follow(anchor, rt.wake)
                 sched.last_src = None  # another robot's stamps
+            _after_tick(lead, lp, fresh, clock.now(), hop_in_ms, react_ms)
+            if t.record is not None:
+                form_pub.put(messages.encode_formation(t.record, form_seq()))
             sched.on_tick(now, deadline, fresh, lead.received, t.state == OK, src, came)
-            if rec is not None:
-                form_pub.put(messages.encode_formation(rec, form_seq()))
             if every.due(now, t.state):
                 st = status(name, core.leader, start, now, t, sched, rej.count)
                 st_pub.put(messages.encode_status(st._replace(seq=st_seq())))
-
-            def rest() -> None:  # what sends nothing: done before the next tick, by the loop when in a callback
-                _after_tick(got_at, lp, fresh, put_at, hop_in_ms, react_ms)
-                book.refresh()  # the neighbours for the next tick (moved to its instant by their stamps)
-                own.poll()  # its robot's pose that answers this command, decoded now, not at the next tick
-
-            if not in_callback:
-                rest()
-                return
-            # No need to wake the loop for it: its timer wakes it within 1.4 periods of this tick, and a second
-            # callback tick before that does (docs/performance.md, "Fifth round").
-            later.append(rest)
-            if len(later) > 1:
-                rt.wake.set()  # the loop has not run since the last one: now
-
-        def catch_up() -> None:
-            """The rest of the callback's ticks (``tick``), in order; the caller holds ``lock``."""
-            while later:
-                later.pop(0)()
+            book.refresh()  # the neighbours for the next tick (moved to its instant by their stamps)
 
         def on_pose() -> bool:
             """In Zenoh's callback, right after a new leader pose is stored: the tick, when it is due now and no
@@ -444,7 +415,7 @@ def main(cfg: AgentConfig) -> int:
                 deadline = sched.deadline(new_pose=sched.new_pose(links.count(anchor) != seen, *links.newest(anchor)))
                 if now < deadline:
                     return False  # half a period since the last tick not yet passed: the loop waits for it
-                tick(now, deadline, in_callback=True)
+                tick(now, deadline)
                 return True
             finally:
                 lock.release()
@@ -452,7 +423,6 @@ def main(cfg: AgentConfig) -> int:
         hot.tick = on_pose
         while rt.check():
             with lock:
-                catch_up()
                 changes.poll(core, links, s, alive)  # a formation change announced: ready its links
                 deadline = sched.deadline(new_pose=sched.new_pose(links.count(anchor) != seen, *links.newest(anchor)))
                 due = clock.now() >= deadline and rt.check()
@@ -461,19 +431,16 @@ def main(cfg: AgentConfig) -> int:
             if not due:
                 clock.sleep_until(deadline, rt.wake)
                 rt.wake.clear()  # woken by a pose, a signal or the deadline: decide again
-        with lock:
-            catch_up()  # the last callback tick's stats
         return 0
 
 
 def _after_tick(
-    received: float | None, lp: PoseMsg | None, fresh: bool, now: float, hop_in_ms: list[float], react_ms: list[float]
+    lead: transport.Latest, lp: PoseMsg | None, fresh: bool, now: float, hop_in_ms: list[float], react_ms: list[float]
 ) -> None:
-    """Where the leader pose -> cmd_vel time went: transport in (the pose ``lp`` ``received`` then), then this
-    process until the put at ``now`` [s since the epoch; the lists in ms]."""
-    if fresh and lp is not None and received is not None:
-        hop_in_ms.append((received - lp.stamp) * 1e3)
-        react_ms.append((now - received) * 1e3)
+    """Where the leader pose -> cmd_vel time went: transport in, then this process [ms]."""
+    if fresh and lp is not None and lead.received is not None:
+        hop_in_ms.append((lead.received - lp.stamp) * 1e3)
+        react_ms.append((now - lead.received) * 1e3)
 
 
 if __name__ == "__main__":
