@@ -10,8 +10,9 @@ robots, two ways, in alternating blocks (so a change of the machine's load falls
   process sleeps between poses and the other processes on the cores run meanwhile.
 
 Prints the p50 and p99 of each [us], their ratio, and one JSON line last.  ``--before DIR`` times an older
-build's tree too (the same blocks, in turn).  The time a tick takes after a sleep, not the hot figure, is what
-the latency benchmark (`bench/latency.py`) sees in ``callback_to_put``.
+build's tree too (the same blocks, in turn).  The figure after a sleep, not the hot one, is what a fleet sees.
+In `bench/latency.py` the leader pose's decoding falls in ``pose_to_callback`` (``Latest`` stamps the arrival
+after it) and the rest in ``callback_to_put``, so this path is the follower's share of both.
 """
 
 from __future__ import annotations
