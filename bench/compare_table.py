@@ -42,7 +42,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "runs/compare"))
     ap.add_argument("--duration", type=float, default=None)
     args = ap.parse_args()
-    summary: dict[str, dict[str, dict[str, float]]] = {}
+    summary: dict[str, dict[str, float]] = {}
     for path in args.scenarios:
         name = Path(path).stem
         t0 = time.perf_counter()

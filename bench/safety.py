@@ -146,7 +146,10 @@ def main() -> None:
             f"{r['blocked_records']} | {r['unreachable_records']} |"
         )
     print(json.dumps({"machine": machine()}))
-    worst = min((r for r in rows if r["filter"] == "on"), key=lambda r: r["closest_m"] or math.inf)
+    worst = min(
+        (r for r in rows if r["filter"] == "on"),
+        key=lambda r: c if isinstance(c := r["closest_m"], float) else math.inf,
+    )
     print(f"closest approach with the filter on, over every scenario: {worst['closest_m']} m ({worst['scenario']})")
     unsafe = [r for r in rows if r["filter"] == "on" and r["unsafe_pairs"]]
     print(f"runs with the filter on that broke the rule: {len(unsafe)}" + "".join(f"\n  {u}" for u in unsafe))

@@ -7,7 +7,10 @@ robots, two ways, in alternating blocks (so a change of the machine's load falls
 
 - ``hot``: one tick after another with ``--gap`` (0.5 ms) between them, the caches warm;
 - ``asleep``: one tick after a sleep of one control period (20 ms at 50 Hz), as in a fleet, where the
-  process sleeps between poses and the other processes on the cores run meanwhile.
+  process sleeps between poses and the other processes on the cores run meanwhile;
+- ``busy``: one tick after spinning for one control period instead (the process never leaves its
+  core): whether the cost after a period comes from sleeping (the scheduler, other processes) or
+  from the time itself (on a shared VM, the host's other tenants of the core and its caches).
 
 Prints the p50 and p99 of each [us], their ratio, and one JSON line last.  ``--before DIR`` times an older
 build's tree too (the same blocks, in turn).  The figure after a sleep, not the hot one, is what a fleet sees.
@@ -63,11 +66,16 @@ def _child(a: argparse.Namespace) -> None:
     for _ in range(200):  # warm up: imports, the first ticks' allocations
         one(k)
         k += 1
-    out: dict[str, list[float]] = {"hot": [], "asleep": []}
+    out: dict[str, list[float]] = {"hot": [], "asleep": [], "busy": []}
     for _ in range(a.blocks):
-        for what, pause in (("hot", a.gap), ("asleep", period)):
+        for what, pause in (("hot", a.gap), ("asleep", period), ("busy", period)):
             for _ in range(a.per_block):
-                time.sleep(pause)
+                if what == "busy":
+                    until = time.perf_counter() + pause
+                    while time.perf_counter() < until:
+                        pass
+                else:
+                    time.sleep(pause)
                 out[what].append(one(k))
                 k += 1
     print(json.dumps(out))
@@ -92,11 +100,11 @@ def main() -> None:
         _child(a)
         return
     builds = {"this": REPO} | ({"before": Path(a.before).resolve()} if a.before else {})
-    got: dict[str, dict[str, list[float]]] = {b: {"hot": [], "asleep": []} for b in builds}
+    got: dict[str, dict[str, list[float]]] = {b: {"hot": [], "asleep": [], "busy": []} for b in builds}
     for _ in range(3):  # the builds in turn, three times
         for b, tree in builds.items():
             r = _run(tree, a)
-            for what in ("hot", "asleep"):
+            for what in ("hot", "asleep", "busy"):
                 got[b][what] += r[what]
     res: dict[str, object] = {"machine": machine()}
     for b, d in got.items():
@@ -104,9 +112,11 @@ def main() -> None:
             w: {"p50_us": round(pct(xs, 50), 1), "p99_us": round(pct(xs, 99), 1), "n": len(xs)} for w, xs in d.items()
         }
         ratio = round(pct(d["asleep"], 50) / pct(d["hot"], 50), 2)
+        busy = round(pct(d["busy"], 50) / pct(d["hot"], 50), 2)
         print(f"{b}: hot p50 {fig['hot']['p50_us']} us p99 {fig['hot']['p99_us']} us; after a period asleep p50 "
-              f"{fig['asleep']['p50_us']} us p99 {fig['asleep']['p99_us']} us ({ratio}x the hot p50)")  # fmt: skip
-        res[b] = {**fig, "asleep_over_hot_p50": ratio}
+              f"{fig['asleep']['p50_us']} us p99 {fig['asleep']['p99_us']} us ({ratio}x the hot p50); after a period "
+              f"spinning p50 {fig['busy']['p50_us']} us ({busy}x)")  # fmt: skip
+        res[b] = {**fig, "asleep_over_hot_p50": ratio, "busy_over_hot_p50": busy}
     print(json.dumps(res))
 
 
