@@ -174,12 +174,12 @@ def _role_chain(a: argparse.Namespace) -> None:
             subs.append(s.declare_subscriber(f"{ns}/{me}/cmd_vel", on_cmd))
             if traffic:  # its beacon on the fleet's grid
                 bpub = s.declare_publisher(f"{ns}/{me}/beacon", express=True)
-                t0 = (time.time() // 0.1 + 1) * 0.1
+                due = (time.time() // 0.1 + 1) * 0.1  # every robot's on the same 10 Hz grid, as the fleet's
                 end = time.time() + a.duration
-                while (due := t0) < end:
+                while due < end:
                     time.sleep(max(due - time.time(), 0.0))
                     bpub.put(pose0)
-                    t0 += 0.1
+                    due += 0.1
             else:
                 time.sleep(a.duration)
         elif a.kind == "follower":
