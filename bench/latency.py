@@ -302,14 +302,18 @@ def run_fleet(
             "err": err.decode(errors="replace")[-300:] if up.returncode else ""}  # fmt: skip
 
 
-def run_bare(duration: float, rate: float, probe_mode: str, work: Path) -> dict:
-    port = _free_port()
-    ep = f"tcp/127.0.0.1:{port}"
+def _router_and_probe(duration: float, probe_mode: str, out: Path, ns: str) -> tuple[str, list[subprocess.Popen]]:
+    """A bare router on a free port and the outside probe on ``<ns>/*/cmd_vel``, writing to ``out``: (endpoint,
+    the two processes)."""
+    ep = f"tcp/127.0.0.1:{_free_port()}"
     procs = [subprocess.Popen(_me("router", ep, duration + 6))]
     time.sleep(0.3)
-    procs.append(
-        subprocess.Popen(_me("probe", ep, duration + 4, work / "bprobe.json", probe_mode=probe_mode, ns="bare"))
-    )
+    procs.append(subprocess.Popen(_me("probe", ep, duration + 4, out, probe_mode=probe_mode, ns=ns)))
+    return ep, procs
+
+
+def run_bare(duration: float, rate: float, probe_mode: str, work: Path) -> dict:
+    ep, procs = _router_and_probe(duration, probe_mode, work / "bprobe.json", "bare")
     procs.append(subprocess.Popen(_me("relay", ep, duration + 3)))
     time.sleep(1.0)  # everyone connected before the first pose
     procs.append(subprocess.Popen(_me("pub", ep, duration, work / "bpub.json", rate=rate)))
@@ -324,19 +328,14 @@ def run_bare_chain(
     scenario: str, duration: float, rate: float, probe_mode: str, work: Path, sink: bool, traffic: bool = False
 ) -> dict:
     """The bare chain of the scenario's shape: a router, per robot a process that answers its commands with poses
-    and a controller (the root's on a timer, a follower's answering its leader's poses), a subscriber to
-    everything in the recorder's place (``sink``), and the outside probe; no law, no checks, no records."""
+    and a controller (the root's on a timer, a follower's answering its leader's poses), a subscriber to the
+    poses and formation records in the recorder's place (``sink``), and the outside probe; no law, no checks.
+    ``traffic``: the fleet's other messages too (``_role_chain``)."""
     sys.path.insert(0, str(REPO))
     from fleet import scenario as fleet_scenario
 
     sc = fleet_scenario.load(scenario)
-    port = _free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    procs = [subprocess.Popen(_me("router", ep, duration + 6))]
-    time.sleep(0.3)
-    procs.append(
-        subprocess.Popen(_me("probe", ep, duration + 4, work / "cprobe.json", probe_mode=probe_mode, ns="bchain"))
-    )
+    ep, procs = _router_and_probe(duration, probe_mode, work / "cprobe.json", "bchain")
     kw: dict[str, object] = {"traffic": True} if traffic else {}
     kw["others"] = ",".join(r.name for r in sc.robots)
     if sink:
@@ -357,7 +356,8 @@ def run_bare_chain(
     for p in reversed(procs):
         p.wait(timeout=duration + 60)
     outside = json.loads((work / "cprobe.json").read_text())["latency_ms"]
-    return {"outside": outside[50 * 4 :], "robot": []}
+    followers = sum(r.leader is not None for r in sc.robots)
+    return {"outside": outside[int(rate) * followers :], "robot": []}  # ~1 s of every follower's: the start-up
 
 
 def _fig(xs: list[float]) -> dict[str, float]:
